@@ -423,7 +423,7 @@ fn point_seg_dist(p: (f64, f64), a: (f64, f64), b: (f64, f64)) -> f64 {
 }
 
 /// Exact distance between a segment and an axis-aligned box (0 if they meet).
-fn seg_box_dist(a: (f64, f64), b: (f64, f64), lo: (f64, f64), hi: (f64, f64)) -> f64 {
+pub(crate) fn seg_box_dist(a: (f64, f64), b: (f64, f64), lo: (f64, f64), hi: (f64, f64)) -> f64 {
     // Slab test for intersection.
     let (mut t0, mut t1) = (0.0f64, 1.0f64);
     let d = (b.0 - a.0, b.1 - a.1);

@@ -30,6 +30,7 @@
 pub mod bench;
 pub mod check;
 pub mod cls;
+pub mod exact;
 pub mod gcode;
 pub mod motion;
 pub mod placement;
@@ -159,6 +160,10 @@ pub struct ToolpathSettings {
     /// Also compute the tighter finishing bound of [`tight`] and keep the lower of the two
     /// (both are gouge-free); about 3× the CL time, much less extra material on slopes.
     pub tight: bool,
+    /// Finishing samples from the exact branch-and-bound bounds of [`exact`] (default): tight
+    /// against the bilinear target, every move checked; `refine` and `tight` then only affect
+    /// roughing, the stepover's slope estimate and the cheap move filter. Off: the cover grid.
+    pub exact: bool,
     /// Links between runs up to this length (mm) stay down; longer ones retract.
     pub link_max: f64,
     /// Spindle spin-up dwell, s.
@@ -190,6 +195,7 @@ impl ToolpathSettings {
             safe_z: None,
             refine: 1,
             tight: true,
+            exact: true,
             link_max: 5.0,
             dwell: 2.0,
             machine: Machine::default(),
@@ -266,6 +272,16 @@ pub struct Budget {
     pub cl_cell_excess_bound: f64,
     /// With `tight`: the allowance added on contacts inside the tool's inner radius (0 if off).
     pub tight_allowance: f64,
+    /// Finishing samples from the exact bounds of [`exact`].
+    pub exact: bool,
+    /// With `exact`: the budget share of the CL samples (point-bound and lift tolerances).
+    pub cl_eps: f64,
+    /// Largest lift of a move's ends (mm): within `cl_eps / 4` unless a move still dipped
+    /// at the split depth limit (then `cl_max_forced_lift`, else 0).
+    pub cl_max_lift: f64,
+    pub cl_max_forced_lift: f64,
+    /// Finishing samples computed (nodes on the lines plus inserted midpoints).
+    pub cl_samples: usize,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]

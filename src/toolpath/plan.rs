@@ -7,8 +7,10 @@ use super::motion::{estimate, Step};
 use super::placement::{height_grid, resolve, validate_depthmap, HeightGrid, Placement};
 use super::program::{Ctx, Section};
 use super::raster::{
-    dilate_mask, runs, scallop_height, slope_across, stepover_for, Axis, Lines, Linker, Pass,
+    dilate_mask, line_indices, runs, sample_runs, scallop_height, slope_across, stepover_for,
+    Axis, ExactSampler, Lines, Linker, Pass, Sample, SampleStats,
 };
+use rayon::prelude::*;
 use super::rough::rough_passes;
 use super::tight::tight_cl;
 use super::tool::Tool;
@@ -182,16 +184,18 @@ struct Finish {
     stepover_x: Option<f64>,
     stepover_y: Option<f64>,
     scallop: f64,
+    stats: SampleStats,
 }
 
+/// Finishing passes; `cl_eps` is the share of the tolerance for the exact CL samples.
 fn finishing(
     hg: &HeightGrid,
     s: &ToolpathSettings,
     slack: f64,
-    scallop_target: f64,
-    simplify: f64,
+    budget: (f64, f64, f64),
     linker: &Linker<'_>,
 ) -> Finish {
+    let (scallop_target, simplify, cl_eps) = budget;
     let shape = s.tool.shape;
     let top = s.stock.top();
     let g = hg.spacing;
@@ -204,6 +208,7 @@ fn finishing(
         stepover_x: None,
         stepover_y: None,
         scallop: 0.0,
+        stats: SampleStats::default(),
     };
     let step_for = |alpha: f64| match s.stepover {
         Stepover::Given(v) => v,
@@ -223,7 +228,7 @@ fn finishing(
             },
         };
         let mut cl = cl_grid(hg, &shape, cover);
-        if s.tight {
+        if s.tight && !s.exact {
             let (t, shift) = tight_cl(hg, &shape, cover);
             for (a, b) in cl.z.iter_mut().zip(&t.z) {
                 *a = a.min(*b);
@@ -245,10 +250,43 @@ fn finishing(
             max_gap,
             tol: simplify,
         };
-        let r = runs(&lines, |c, r| {
-            let i = r * nw + c;
-            (cl.z[i], inside(i) && cl.z[i] < top - 1e-9)
-        });
+        let r = if s.exact {
+            let sampler = ExactSampler {
+                hg,
+                tool: shape,
+                axis,
+                slack,
+                eps: cl_eps / 4.0,
+                lift: cl_eps / 4.0,
+                max_depth: 4,
+                grid: Some(&cl),
+                top,
+            };
+            let count = match axis {
+                Axis::X => nh,
+                Axis::Y => nw,
+            };
+            // Lines are independent and collected in order: the same result on any number
+            // of threads.
+            let sampled: Vec<((usize, Vec<Sample>), SampleStats)> = line_indices(count, k)
+                .into_par_iter()
+                .map(|line| {
+                    let (v, st) = sampler.line(line, |c, r| inside(r * nw + c));
+                    ((line, v), st)
+                })
+                .collect();
+            let mut lines_samples = Vec::with_capacity(sampled.len());
+            for (l, st) in sampled {
+                out.stats.add(&st);
+                lines_samples.push(l);
+            }
+            sample_runs(&lines, &lines_samples)
+        } else {
+            runs(&lines, |c, r| {
+                let i = r * nw + c;
+                (cl.z[i], inside(i) && cl.z[i] < top - 1e-9)
+            })
+        };
         out.passes.extend(linker.assemble(r));
         out.scallop = out.scallop.max(scallop_height(&shape, k as f64 * g, alpha));
         (k, cl)
@@ -300,8 +338,12 @@ pub fn plan(dm: &DepthMap, s: &ToolpathSettings) -> Result<Program, ToolpathErro
     let quantum = 10f64.powi(-(decimals as i32));
     // X/Y round to nearest: the written point is within √2·q/2 of the planned one.
     let slack = quantum * std::f64::consts::SQRT_2 / 2.0;
-    let simplify = s.simplify_share * s.tolerance;
-    let scallop_target = s.tolerance - simplify - quantum;
+    // The exact CL samples may lie up to ¾ of `cl_eps` above the exact CL surface (point bound
+    // plus lifts on both sides of a sample, ¼ each); that share comes out of the
+    // simplification's, or out of the scallop's when the simplification has less.
+    let cl_eps = if s.exact { 0.05 * s.tolerance } else { 0.0 };
+    let simplify = (s.simplify_share * s.tolerance - cl_eps).max(0.0);
+    let scallop_target = s.tolerance - simplify - cl_eps - quantum;
     if scallop_target <= 0.0 {
         return Err(ToolpathError::Setting(format!(
             "tolerance {} leaves no room for the scallop",
@@ -326,7 +368,7 @@ pub fn plan(dm: &DepthMap, s: &ToolpathSettings) -> Result<Program, ToolpathErro
         slack,
         max_len: s.link_max,
     };
-    let fin = finishing(&hg, s, slack, scallop_target, simplify, &linker);
+    let fin = finishing(&hg, s, slack, (scallop_target, simplify, cl_eps), &linker);
     check_flute("finishing", &s.tool, &fin.passes, top)?;
     let (rough, levels) = match &s.rough {
         None => (Vec::new(), 0),
@@ -386,6 +428,11 @@ pub fn plan(dm: &DepthMap, s: &ToolpathSettings) -> Result<Program, ToolpathErro
         refine: s.refine,
         cl_cell_excess_bound: cells.max_spread,
         tight_allowance: fin.tight_allowance,
+        exact: s.exact,
+        cl_eps,
+        cl_max_lift: fin.stats.max_lift,
+        cl_max_forced_lift: fin.stats.max_forced_lift,
+        cl_samples: fin.stats.samples,
     };
     let ctx = Ctx {
         s,

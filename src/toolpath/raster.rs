@@ -5,7 +5,8 @@
 //! node along X, so the straight move between two neighbours is bounded by both end values
 //! (see `cls`); likewise for Y.
 
-use super::cls::{segment_bound, Cells};
+use super::cls::{segment_bound, Cells, ClGrid};
+use super::exact::{chord_excess_until, cl_point};
 use super::placement::HeightGrid;
 use super::simplify::simplify_run;
 use super::tool::ToolShape;
@@ -48,6 +49,23 @@ pub fn line_indices(count: usize, spacing: usize) -> Vec<usize> {
     v
 }
 
+/// One sample along a raster line: position `t` (node units along the line), tool-tip height,
+/// and whether there is material to cut there.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sample {
+    pub t: f64,
+    pub z: f64,
+    pub cut: bool,
+}
+
+/// Machine XY of position `t` along line `line`.
+pub fn line_xy(hg: &HeightGrid, axis: Axis, line: usize, t: f64) -> (f64, f64) {
+    match axis {
+        Axis::X => hg.node_xy(t, line as f64),
+        Axis::Y => hg.node_xy(line as f64, t),
+    }
+}
+
 /// Runs in machining order. `node(c, r)` gives the safe tool height at the node and whether
 /// there is material to cut there; runs keep the cutting nodes and short gaps between them.
 pub fn runs<F>(l: &Lines<'_>, node: F) -> Vec<Vec<[f64; 3]>>
@@ -59,26 +77,42 @@ where
         Axis::X => (nh, nw),
         Axis::Y => (nw, nh),
     };
-    let cr = |line: usize, k: usize| match l.axis {
-        Axis::X => (k, line),
-        Axis::Y => (line, k),
-    };
+    let lines: Vec<(usize, Vec<Sample>)> = line_indices(count, l.spacing)
+        .into_iter()
+        .map(|line| {
+            let samples = (0..len)
+                .map(|k| {
+                    let (z, cut) = match l.axis {
+                        Axis::X => node(k, line),
+                        Axis::Y => node(line, k),
+                    };
+                    Sample {
+                        t: k as f64,
+                        z,
+                        cut,
+                    }
+                })
+                .collect();
+            (line, samples)
+        })
+        .collect();
+    sample_runs(l, &lines)
+}
+
+/// Runs in machining order from the samples of each line (lines in order, samples by
+/// increasing `t`, straight moves between consecutive samples safe): runs keep the cutting
+/// samples and gaps of up to `max_gap` nodes between them.
+pub fn sample_runs(l: &Lines<'_>, lines: &[(usize, Vec<Sample>)]) -> Vec<Vec<[f64; 3]>> {
     let mut out = Vec::new();
-    for (li, &line) in line_indices(count, l.spacing).iter().enumerate() {
-        let vals: Vec<(f64, bool)> = (0..len)
-            .map(|k| {
-                let (c, r) = cr(line, k);
-                node(c, r)
-            })
-            .collect();
-        // Spans [a, b] of cutting nodes, merged across short gaps.
+    for (li, (line, vals)) in lines.iter().enumerate() {
+        // Spans [a, b] of cutting samples, merged across short gaps.
         let mut spans: Vec<(usize, usize)> = Vec::new();
-        for (k, &(_, cut)) in vals.iter().enumerate() {
-            if !cut {
+        for (k, s) in vals.iter().enumerate() {
+            if !s.cut {
                 continue;
             }
             match spans.last_mut() {
-                Some((_, b)) if k - *b <= l.max_gap + 1 => *b = k,
+                Some((_, b)) if s.t - vals[*b].t <= l.max_gap as f64 + 1.0 + 1e-9 => *b = k,
                 _ => spans.push((k, k)),
             }
         }
@@ -86,13 +120,12 @@ where
         let mut line_runs: Vec<Vec<[f64; 3]>> = spans
             .into_iter()
             .map(|(a, b)| {
-                let t: Vec<f64> = (a..=b).map(|k| k as f64).collect();
-                let z: Vec<f64> = (a..=b).map(|k| vals[k].0).collect();
+                let t: Vec<f64> = vals[a..=b].iter().map(|s| s.t).collect();
+                let z: Vec<f64> = vals[a..=b].iter().map(|s| s.z).collect();
                 let mut pts: Vec<[f64; 3]> = simplify_run(&t, &z, l.tol)
                     .into_iter()
                     .map(|i| {
-                        let (c, r) = cr(line, a + i);
-                        let (x, y) = l.hg.node_xy(c as f64, r as f64);
+                        let (x, y) = line_xy(l.hg, l.axis, *line, t[i]);
                         [x, y, z[i]]
                     })
                     .collect();
@@ -108,6 +141,158 @@ where
         out.extend(line_runs);
     }
     out
+}
+
+/// Finishing samples along raster lines from the exact bounds of [`super::exact`]: a sample
+/// at every node at the point bound, then every move between consecutive samples checked with
+/// [`chord_excess`]; a move whose chord may dip below the CL surface by more than `lift` gets a
+/// midpoint sample (recursively, down to `1/2^max_depth` node), a smaller excess (or one left
+/// at the depth limit) lifts both ends of the move by it. Raising an end only raises the
+/// neighbouring move's chord, so every move stays clear.
+#[derive(Debug, Clone, Copy)]
+pub struct ExactSampler<'a> {
+    pub hg: &'a HeightGrid,
+    pub tool: ToolShape,
+    pub axis: Axis,
+    /// XY rounding slack, mm.
+    pub slack: f64,
+    /// Tolerance of the point and move bounds, mm.
+    pub eps: f64,
+    /// Move excess (mm) up to which the ends are lifted instead of splitting the move.
+    pub lift: f64,
+    pub max_depth: u32,
+    /// Optional cheap filter: a cell-max CL grid whose node values each bound the CL along
+    /// both moves to the neighbouring nodes on the line (cover ± 1 node along `axis`, same
+    /// slack); a node-to-node move whose ends are both at or above the lower of its two grid
+    /// values is clear without a search.
+    pub grid: Option<&'a ClGrid>,
+    /// Stock top: no material at or above it.
+    pub top: f64,
+}
+
+/// Work and lifts of [`ExactSampler`].
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct SampleStats {
+    pub samples: usize,
+    pub searched_moves: usize,
+    pub filtered_moves: usize,
+    pub splits: usize,
+    pub lifts: usize,
+    /// Largest lift applied, mm.
+    pub max_lift: f64,
+    /// Largest lift left at the depth limit (above `lift`), mm.
+    pub max_forced_lift: f64,
+}
+
+impl SampleStats {
+    pub fn add(&mut self, o: &SampleStats) {
+        self.samples += o.samples;
+        self.searched_moves += o.searched_moves;
+        self.filtered_moves += o.filtered_moves;
+        self.splits += o.splits;
+        self.lifts += o.lifts;
+        self.max_lift = self.max_lift.max(o.max_lift);
+        self.max_forced_lift = self.max_forced_lift.max(o.max_forced_lift);
+    }
+}
+
+impl ExactSampler<'_> {
+    fn z_at(&self, line: usize, t: f64) -> f64 {
+        let p = line_xy(self.hg, self.axis, line, t);
+        cl_point(self.hg, &self.tool, p, self.slack, self.eps).ub
+    }
+
+    /// The samples of line `line`; `inside(c, r)` limits cutting to a region.
+    pub fn line(
+        &self,
+        line: usize,
+        inside: impl Fn(usize, usize) -> bool,
+    ) -> (Vec<Sample>, SampleStats) {
+        let (nw, nh) = (self.hg.width, self.hg.height);
+        let len = match self.axis {
+            Axis::X => nw,
+            Axis::Y => nh,
+        };
+        let cr = |k: usize| match self.axis {
+            Axis::X => (k, line),
+            Axis::Y => (line, k),
+        };
+        let mut st = SampleStats::default();
+        let mut out: Vec<Sample> = Vec::with_capacity(len);
+        for k in 0..len {
+            let (c, r) = cr(k);
+            let z = self.z_at(line, k as f64);
+            let node = Sample {
+                t: k as f64,
+                z,
+                cut: inside(c, r) && z < self.top - 1e-9,
+            };
+            st.samples += 1;
+            let Some(&prev) = out.last() else {
+                out.push(node);
+                continue;
+            };
+            if let Some(g) = self.grid {
+                let (c0, r0) = cr(k - 1);
+                if prev.z.min(node.z) >= g.at(c0, r0).min(g.at(c, r)) {
+                    st.filtered_moves += 1;
+                    out.push(node);
+                    continue;
+                }
+            }
+            self.refine(line, &mut out, node, 0, &mut st);
+        }
+        (out, st)
+    }
+
+    /// Appends `b` after the last sample, splitting or lifting the move so it stays clear.
+    fn refine(
+        &self,
+        line: usize,
+        out: &mut Vec<Sample>,
+        b: Sample,
+        depth: u32,
+        st: &mut SampleStats,
+    ) {
+        let a = *out.last().expect("a move starts at a sample");
+        let xy = |t: f64| line_xy(self.hg, self.axis, line, t);
+        let at_limit = depth >= self.max_depth;
+        // Below the limit a move known to exceed `lift` is split whatever its exact excess.
+        let stop = if at_limit { f64::INFINITY } else { self.lift };
+        st.searched_moves += 1;
+        let e = chord_excess_until(
+            self.hg,
+            &self.tool,
+            xy(a.t),
+            xy(b.t),
+            (a.z, b.z),
+            self.slack,
+            self.eps,
+            stop,
+        );
+        if e <= 0.0 {
+            out.push(b);
+        } else if e <= self.lift || at_limit {
+            st.lifts += 1;
+            st.max_lift = st.max_lift.max(e);
+            if e > self.lift {
+                st.max_forced_lift = st.max_forced_lift.max(e);
+            }
+            out.last_mut().expect("non-empty").z += e;
+            out.push(Sample { z: b.z + e, ..b });
+        } else {
+            st.splits += 1;
+            st.samples += 1;
+            let t = 0.5 * (a.t + b.t);
+            let m = Sample {
+                t,
+                z: self.z_at(line, t),
+                cut: a.cut && b.cut,
+            };
+            self.refine(line, out, m, depth + 1, st);
+            self.refine(line, out, b, depth + 1, st);
+        }
+    }
 }
 
 /// Joins runs by direct links where that is short and safe.
