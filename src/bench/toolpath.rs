@@ -69,7 +69,7 @@ impl ToolpathPlan {
             window_y: (14.0, 29.0),
             pixel_mm: 0.2,
             voxel_mm: 1.0,
-            refine: 6,
+            refine: 1,
         }
     }
 
@@ -82,7 +82,7 @@ impl ToolpathPlan {
             window_y: (16.0, 22.0),
             pixel_mm: 0.25,
             voxel_mm: 2.0,
-            refine: 2,
+            refine: 1,
         }
     }
 }

@@ -4,9 +4,10 @@
 //! The job is a region of interest on the top of the vault, beside the sagittal crest, behind
 //! the coronal groove and clear of the defect (world x 20…40, y 12…32 mm; slopes 20°–40°),
 //! rendered at 0.2 mm pixels: the whole skull is 135 mm tall and would take hours on the
-//! simulated mill. A 3 mm ball with a 0.02 mm scallop target (tolerance 0.04 mm); the CL
-//! node grid is refined 6× so the CL surface's extra material on these slopes stays below
-//! the scallop (see `tests/it/e2e.rs`).
+//! simulated mill. A 3 mm ball with a 0.02 mm scallop target (tolerance 0.04 mm); the
+//! finishing samples come from the exact CL bounds at the default node grid (`refine` 1), so
+//! the CL surface's extra material on these slopes stays far below the scallop (see
+//! `tests/it/e2e.rs`).
 
 use std::time::{Duration, Instant};
 
@@ -53,7 +54,7 @@ pub fn job_settings(dm: &DepthMap) -> anyhow::Result<ToolpathSettings> {
     let (t, share) = super::toolpath::split_for_scallop(0.02, None)?;
     s.tolerance = t;
     s.simplify_share = share;
-    s.refine = 6;
+    s.refine = 1;
     Ok(s)
 }
 

@@ -456,6 +456,92 @@ mod tests {
         assert_eq!(line_indices(9, 4), vec![0, 4, 8]);
     }
 
+    /// Random relief with spikes and a ridge: the CL surface is concave over them, so
+    /// node-to-node chords dip below it and must be split or lifted.
+    fn spiky(seed: u64, w: usize, h: usize) -> HeightGrid {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(seed);
+        let mut z: Vec<f64> = (0..w * h)
+            .map(|i| 0.3 * ((i % w) as f64 * 0.5).sin() + 0.1 * rng.random_range(-1.0..1.0))
+            .collect();
+        for _ in 0..6 {
+            let i = rng.random_range(0..w * h);
+            z[i] += rng.random_range(0.5..2.0);
+        }
+        for r in 0..h {
+            z[r * w + w / 2] += 1.0;
+        }
+        HeightGrid {
+            width: w,
+            height: h,
+            spacing: 0.2,
+            x0: 3.0,
+            y0: 4.0,
+            h: z,
+            outside: -1.0,
+        }
+    }
+
+    #[test]
+    fn exact_samples_keep_every_move_clear() {
+        use super::super::cls::{cl_grid, sampled_drop, Cover};
+        let tools = [
+            ToolShape::Ball { d: 1.6 },
+            ToolShape::Flat { d: 1.0 },
+            ToolShape::Bull { d: 2.0, r: 0.3 },
+        ];
+        for (seed, tool) in tools.iter().enumerate() {
+            let hg = spiky(seed as u64, 17, 13);
+            for axis in [Axis::X, Axis::Y] {
+                let cover = Cover {
+                    ax: (axis == Axis::X) as usize,
+                    ay: (axis == Axis::Y) as usize,
+                    slack: 0.0,
+                };
+                let grid = cl_grid(&hg, tool, cover);
+                let sampler = ExactSampler {
+                    hg: &hg,
+                    tool: *tool,
+                    axis,
+                    slack: 0.0,
+                    eps: 5e-4,
+                    lift: 5e-4,
+                    max_depth: 4,
+                    grid: Some(&grid),
+                    top: 10.0,
+                };
+                let mut all = SampleStats::default();
+                for line in [0, 5, 12] {
+                    let (v, st) = sampler.line(line, |_, _| true);
+                    all.add(&st);
+                    assert!(v.windows(2).all(|w| w[0].t < w[1].t));
+                    for w in v.windows(2) {
+                        for k in 0..=8 {
+                            let f = k as f64 / 8.0;
+                            let t = w[0].t + f * (w[1].t - w[0].t);
+                            let z = w[0].z + f * (w[1].z - w[0].z);
+                            let (x, y) = line_xy(&hg, axis, line, t);
+                            let low = sampled_drop(&hg, tool, x, y, 8);
+                            assert!(z >= low - 1e-9, "{tool} {axis:?} line {line} t {t}: {z} < {low}");
+                        }
+                    }
+                    // Tight: each node sample within the bounds' tolerances of the grid value
+                    // or below it (the grid is a valid but looser bound).
+                    for s in v.iter().filter(|s| s.t.fract() == 0.0) {
+                        let (c, r) = match axis {
+                            Axis::X => (s.t as usize, line),
+                            Axis::Y => (line, s.t as usize),
+                        };
+                        assert!(s.z <= grid.at(c, r) + 5e-4 + 2.0 * all.max_lift + 1e-9);
+                    }
+                }
+                // The spikes and the ridge make the search split and lift somewhere.
+                assert!(all.splits + all.lifts > 0, "{tool} {axis:?}: {all:?}");
+                assert!(all.searched_moves > 0 && all.samples >= 3 * hg.width.min(hg.height));
+            }
+        }
+    }
+
     #[test]
     fn mask_dilation() {
         let mut m = vec![false; 25];

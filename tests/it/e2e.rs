@@ -98,10 +98,9 @@ fn skull_top_cut_matches_its_depth_map() {
     // exactly the 0.02 scallop target (what `--scallop 0.02` chooses).
     s.tolerance = 0.04;
     s.simplify_share = 0.25;
-    // The CL surface's cell-max bound and its ±1-node raster cover leave extra material of
-    // about slope × node spacing (0.3 mm p95 here at refine 1, 0.16 at 2, 0.064 at 4): the
-    // node grid is refined 6× so that it falls below the bound.
-    s.refine = 6;
+    // The default settings: exact finishing samples at refine 1 (the cover grid left 0.3 mm
+    // p95 of extra material here at refine 1 and needed refine 6 to pass).
+    assert_eq!((s.refine, s.exact), (1, true));
     let prog = plan(&dm, &s).unwrap();
     assert!((prog.summary.budget.scallop_target - scallop).abs() < 1e-12);
     assert!(prog.summary.scallop_within_budget);
@@ -195,8 +194,7 @@ fn dome_cut_over_the_pty_matches() {
     let st = stock_under(&dm);
     let mut s = ToolpathSettings::new(st, Tool::new(ToolShape::Ball { d: 3.0 }));
     s.tolerance = 0.04;
-    // As on the skull: at refine 1 the CL surface's extra material alone is 0.1 mm p95 here.
-    s.refine = 6;
+    // The default refine 1 with exact finishing samples (the cover grid needed refine 6).
     let prog = plan(&dm, &s).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let mut cfg = SimConfig::new(dir.path().join("mill"));

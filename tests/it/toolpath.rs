@@ -251,7 +251,11 @@ fn walls(w: usize, h: usize) -> DepthMap {
 #[test]
 fn walls_spikes_holes_flat_and_both_directions() {
     let dm = walls(30, 26);
-    let mut s = ToolpathSettings::new(stock_for(&dm, 10.0), Tool::new("flat:1.5".parse().unwrap()));
+    // The exact CL reaches 7.2 mm deep into the floored corner, where the cover grid stayed
+    // at the walls' height: a flute longer than that.
+    let mut tool = Tool::new("flat:1.5".parse().unwrap());
+    tool.flute_length = 8.0;
+    let mut s = ToolpathSettings::new(stock_for(&dm, 10.0), tool);
     s.direction = Direction::Both { contact_deg: 40.0 };
     s.stepover = Stepover::Given(0.5);
     let p = plan(&dm, &s).unwrap();
@@ -596,6 +600,8 @@ fn tight_bound_cuts_closer_and_never_gouges() {
     });
     let mut s = ToolpathSettings::new(stock_for(&dm, 8.0), Tool::new("ball:2".parse().unwrap()));
     s.tolerance = 0.01;
+    // The tight grid is what finishes with the exact samples off.
+    s.exact = false;
     s.tight = false;
     let loose = plan(&dm, &s).unwrap();
     s.tight = true;
