@@ -454,11 +454,7 @@ pub fn chord_excess_until(
             if !all_in {
                 return prism;
             }
-            let (ax, ay, at) = (
-                pr.g * (r.u1 - r.u0),
-                pr.g * (r.v1 - r.v0),
-                len * (t1 - t0),
-            );
+            let (ax, ay, at) = (pr.g * (r.u1 - r.u0), pr.g * (r.v1 - r.v0), len * (t1 - t0));
             let second = best + pr.k(far) * (ax * ax + ay * ay + at * at) / 8.0;
             if second < prism {
                 second
@@ -484,15 +480,7 @@ pub fn chord_excess_until(
         }
     };
     let floor = |lb: f64| (lb + eps).max(0.0);
-    search(
-        initial,
-        f64::NEG_INFINITY,
-        eval,
-        split,
-        floor,
-        stop_above,
-    )
-    .0
+    search(initial, f64::NEG_INFINITY, eval, split, floor, stop_above).0
 }
 
 #[cfg(test)]
@@ -508,9 +496,9 @@ mod tests {
         for r in 0..h {
             for c in 0..w {
                 let wall = if c > w / 2 { 1.2 } else { 0.0 };
-                z[r * w + c] =
-                    0.4 * (c as f64 * 0.4).sin() * (r as f64 * 0.3).cos() + wall
-                        + 0.2 * rng.random_range(-1.0..1.0);
+                z[r * w + c] = 0.4 * (c as f64 * 0.4).sin() * (r as f64 * 0.3).cos()
+                    + wall
+                    + 0.2 * rng.random_range(-1.0..1.0);
             }
         }
         z[(h / 2) * w + w / 4] += 2.0;
@@ -572,10 +560,14 @@ mod tests {
             let h = 1e-5;
             for k in 1..200 {
                 let r = big_r * k as f64 / 201.0;
-                let f2 = (tool.profile(r + h) - 2.0 * tool.profile(r) + tool.profile(r - h)) / (h * h);
+                let f2 =
+                    (tool.profile(r + h) - 2.0 * tool.profile(r) + tool.profile(r - h)) / (h * h);
                 let f1 = (tool.profile(r + h) - tool.profile(r - h)) / (2.0 * h) / r;
                 let kk = hessian_bound(&tool, r);
-                assert!(kk >= f2 - 1e-3 && kk >= f1 - 1e-6, "{tool} {r}: {kk} {f2} {f1}");
+                assert!(
+                    kk >= f2 - 1e-3 && kk >= f1 - 1e-6,
+                    "{tool} {r}: {kk} {f2} {f1}"
+                );
                 assert!(kk <= hessian_bound(&tool, r + 1e-3));
             }
             assert!(hessian_bound(&tool, big_r).is_infinite() || tool.corner_radius() == 0.0);
@@ -592,15 +584,30 @@ mod tests {
             let mut worst = 0.0f64;
             for _ in 0..60 {
                 // Some points beyond the border, where the outside competes.
-                let (u, v) = (rng.random_range(-2.0..wm + 2.0), rng.random_range(-2.0..hm + 2.0));
+                let (u, v) = (
+                    rng.random_range(-2.0..wm + 2.0),
+                    rng.random_range(-2.0..hm + 2.0),
+                );
                 let p = hg.node_xy(u, v);
                 let b = cl_point(&hg, tool, p, 0.0, eps);
                 assert!(b.lb <= b.ub && b.ub - b.lb <= eps + 1e-12, "{tool} {b:?}");
                 let below = sampled_drop(&hg, tool, p.0, p.1, 12);
-                assert!(b.ub >= below - 1e-9, "{tool} at ({u},{v}): {} < {below}", b.ub);
+                assert!(
+                    b.ub >= below - 1e-9,
+                    "{tool} at ({u},{v}): {} < {below}",
+                    b.ub
+                );
                 let above = brute_upper(&hg, tool, p, 12);
-                assert!(b.lb <= above + 1e-9, "{tool} at ({u},{v}): lb {} > {above}", b.lb);
-                assert!(b.ub <= above + eps + 1e-9, "{tool}: ub {} vs brute {above}", b.ub);
+                assert!(
+                    b.lb <= above + 1e-9,
+                    "{tool} at ({u},{v}): lb {} > {above}",
+                    b.lb
+                );
+                assert!(
+                    b.ub <= above + eps + 1e-9,
+                    "{tool}: ub {} vs brute {above}",
+                    b.ub
+                );
                 worst = worst.max(b.ub - below);
             }
             // The brute-force pair brackets the truth within a first-order sampling allowance
@@ -634,7 +641,10 @@ mod tests {
         hg.outside = 0.7;
         for tool in TOOLS {
             let b = cl_point(&hg, &tool, hg.node_xy(5.3, 6.1), 0.0, 1e-4);
-            assert!((b.ub - 0.7).abs() < 1e-9 && (b.lb - 0.7).abs() < 1e-9, "{b:?}");
+            assert!(
+                (b.ub - 0.7).abs() < 1e-9 && (b.lb - 0.7).abs() < 1e-9,
+                "{b:?}"
+            );
         }
     }
 

@@ -14,18 +14,28 @@
 //!   with ρ = |(u, v) − (x, y)| ≤ R has `z + f(ρ) < S`.
 //! - **Guarantee.** Every straight move of the program, at every point along it, keeps
 //!   `z + f(ρ) ≥ S(u, v)` for every target point under the tool (up to float rounding, about
-//!   1e-9 mm). The CL values are exact for the cell-max prisms of [`cls`] and conservative
-//!   against the bilinear surface. Extra material (never a gouge) comes from: the cell-max
-//!   bound (≤ the corner spread of the cells under the tool, ≈ slope·√2·pixel, reported as
+//!   1e-9 mm).
+//! - **Finishing CL** (default, `exact`): samples at the nodes of each raster line at the
+//!   branch-and-bound point bound of [`exact`] (within `cl_eps/4` above the exact drop-cutter
+//!   height against the bilinear target), and every move between consecutive samples proved
+//!   clear by [`exact::chord_excess`]: a move that may dip below the CL surface by more than
+//!   `cl_eps/4` gets a midpoint sample (down to 1/16 node), a smaller dip lifts both its ends
+//!   by it ([`raster::ExactSampler`]). So a sample lies at most `¾·cl_eps` above the exact CL
+//!   (`cl_max_forced_lift` reports any larger lift left at the split limit). With `exact` off
+//!   the finishing CL is the cover grid described next, as roughing and links always use.
+//! - **Cover grid** ([`cls`]): exact for cell-max prisms, conservative against the bilinear
+//!   surface. Extra material (never a gouge) comes from: the cell-max bound (≤ the corner
+//!   spread of the cells under the tool, ≈ slope·√2·pixel, reported as
 //!   `cl_cell_excess_bound`); each sample covering ± one node along its raster line (≈ CL
 //!   slope along the line · pixel); the rounding slack √2·quantum/2. `refine` divides the
-//!   first two by about its factor. For finishing, [`tight`] (on by default) replaces both,
-//!   for contacts inside the tool's inner radius, by a curvature allowance `3g²K/8`
-//!   (`tight_allowance`); the lower of the two bounds is used. Not counted in the tolerance
-//!   budget below.
-//! - **Error budget.** `tolerance ≥ scallop + simplification + quantum`: the predicted scallop
-//!   (for slopes up to the capped angle), the one-sided merge tolerance and the Z rounding
-//!   step (Z is always rounded up).
+//!   first two by about its factor. [`tight`] (used when `exact` is off) replaces both, for
+//!   contacts inside the tool's inner radius, by a curvature allowance `3g²K/8`
+//!   (`tight_allowance`); the lower of the two bounds is used. Not counted in the budget.
+//! - **Error budget.** `tolerance ≥ scallop + simplification + cl_eps + quantum`: the
+//!   predicted scallop (for slopes up to the capped angle), the one-sided merge tolerance, the
+//!   exact CL samples' share (`cl_eps = tolerance/20`, taken from the simplification's share,
+//!   or from the scallop's when that is smaller; 0 with `exact` off) and the Z rounding step
+//!   (Z is always rounded up).
 
 pub mod bench;
 pub mod check;

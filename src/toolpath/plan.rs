@@ -7,10 +7,9 @@ use super::motion::{estimate, Step};
 use super::placement::{height_grid, resolve, validate_depthmap, HeightGrid, Placement};
 use super::program::{Ctx, Section};
 use super::raster::{
-    dilate_mask, line_indices, runs, sample_runs, scallop_height, slope_across, stepover_for,
-    Axis, ExactSampler, Lines, Linker, Pass, Sample, SampleStats,
+    dilate_mask, line_indices, runs, sample_runs, scallop_height, slope_across, stepover_for, Axis,
+    ExactSampler, Lines, Linker, Pass, Sample, SampleStats,
 };
-use rayon::prelude::*;
 use super::rough::rough_passes;
 use super::tight::tight_cl;
 use super::tool::Tool;
@@ -19,6 +18,7 @@ use super::{
     ToolpathError, ToolpathSettings,
 };
 use crate::depthmap::DepthMap;
+use rayon::prelude::*;
 
 fn positive(name: &str, v: f64) -> Result<(), ToolpathError> {
     if v.is_finite() && v > 0.0 {

@@ -522,7 +522,10 @@ mod tests {
                             let z = w[0].z + f * (w[1].z - w[0].z);
                             let (x, y) = line_xy(&hg, axis, line, t);
                             let low = sampled_drop(&hg, tool, x, y, 8);
-                            assert!(z >= low - 1e-9, "{tool} {axis:?} line {line} t {t}: {z} < {low}");
+                            assert!(
+                                z >= low - 1e-9,
+                                "{tool} {axis:?} line {line} t {t}: {z} < {low}"
+                            );
                         }
                     }
                     // Tight: each node sample within the bounds' tolerances of the grid value
