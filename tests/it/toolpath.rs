@@ -609,41 +609,76 @@ fn tight_bound_cuts_closer_and_never_gouges() {
     assert!(tight.summary.budget.tight_allowance > 0.0);
     let t = target(&tight, &dm, s.stock.min[2] + s.floor_margin);
     assert_no_gouge(&tight, &t, &[(s.tool.shape, 0.0)], 0.05);
-    // Mean clearance (tool bottom minus target, at the closest point under the tool) along
-    // the feed moves: the tight path leaves less material.
-    let clearance = |p: &Program| {
-        let (mut sum, mut n) = (0.0, 0usize);
-        let mut pos = [f64::NAN; 3];
-        let rr = s.tool.shape.radius();
-        for &(_, st) in &p.files[0].steps {
-            let Step::Line { to, feed } = st else {
-                continue;
-            };
-            let next = [0, 1, 2].map(|a| if to[a].is_nan() { pos[a] } else { to[a] });
-            if feed.is_some() && !pos.iter().any(|v| v.is_nan()) && next[2] < s.stock.top() {
-                let mut best = f64::INFINITY;
-                for a in -10..=10 {
-                    for b in -10..=10 {
-                        let (dx, dy) = (a as f64 * 0.1, b as f64 * 0.1);
-                        let rho = dx.hypot(dy);
-                        if rho <= rr {
-                            let gap = next[2] + s.tool.shape.profile(rho)
-                                - t.at(next[0] + dx, next[1] + dy);
-                            best = best.min(gap);
-                        }
-                    }
-                }
-                sum += best;
-                n += 1;
-            }
-            pos = next;
-        }
-        sum / n as f64
-    };
+    let clearance = |p: &Program| mean_clearance(p, &t, s.tool.shape, s.stock.top());
     let (ct, cl) = (clearance(&tight), clearance(&loose));
     // Measured here: 0.080 vs 0.104 mm (the rim of this small tool keeps the cell-max bound).
     assert!(
         ct >= -1e-7 && ct < 0.85 * cl,
         "mean clearance tight {ct} vs cell-max {cl}"
     );
+}
+
+/// Mean clearance (tool bottom minus target, at the closest point under the tool on a 0.1 mm
+/// grid) at the ends of the feed moves below the stock top.
+fn mean_clearance(p: &Program, t: &Target<'_>, tool: ToolShape, top: f64) -> f64 {
+    let (mut sum, mut n) = (0.0, 0usize);
+    let mut pos = [f64::NAN; 3];
+    let rr = tool.radius();
+    for &(_, st) in &p.files[0].steps {
+        let Step::Line { to, feed } = st else {
+            continue;
+        };
+        let next = [0, 1, 2].map(|a| if to[a].is_nan() { pos[a] } else { to[a] });
+        if feed.is_some() && !pos.iter().any(|v| v.is_nan()) && next[2] < top {
+            let mut best = f64::INFINITY;
+            for a in -10..=10 {
+                for b in -10..=10 {
+                    let (dx, dy) = (a as f64 * 0.1, b as f64 * 0.1);
+                    let rho = dx.hypot(dy);
+                    if rho <= rr {
+                        let gap = next[2] + tool.profile(rho) - t.at(next[0] + dx, next[1] + dy);
+                        best = best.min(gap);
+                    }
+                }
+            }
+            sum += best;
+            n += 1;
+        }
+        pos = next;
+    }
+    sum / n as f64
+}
+
+#[test]
+fn exact_samples_cut_closest_and_never_gouge() {
+    // The tilted wave of the tight-bound test, with the default (exact) finishing samples.
+    let dm = depthmap(40, 34, 0.1, |c, r| {
+        3.0 + 0.04 * c as f32 + 0.3 * ((c as f32 * 0.15).sin() + (r as f32 * 0.2).cos())
+    });
+    let mut s = ToolpathSettings::new(stock_for(&dm, 8.0), Tool::new("ball:2".parse().unwrap()));
+    s.tolerance = 0.01;
+    assert!(s.exact && s.tight);
+    let exact = plan(&dm, &s).unwrap();
+    s.exact = false;
+    let grid = plan(&dm, &s).unwrap();
+    let b = exact.summary.budget;
+    assert!(
+        b.exact && b.cl_eps > 0.0 && b.cl_samples >= 40 * 34 / 2,
+        "{b:?}"
+    );
+    assert!(
+        b.scallop_target + b.simplify + b.cl_eps + b.quantum <= s.tolerance + 1e-12,
+        "{b:?}"
+    );
+    let t = target(&exact, &dm, s.stock.min[2] + s.floor_margin);
+    assert_no_gouge(&exact, &t, &[(s.tool.shape, 0.0)], 0.05);
+    let (ce, cg) = (
+        mean_clearance(&exact, &t, s.tool.shape, s.stock.top()),
+        mean_clearance(&grid, &t, s.tool.shape, s.stock.top()),
+    );
+    eprintln!("mean clearance: exact {ce:.4} mm, tight grid {cg:.4} mm");
+    // The vertices sit on the CL surface within the budget's CL share plus the Z quantum;
+    // the clearance is measured on a 0.1 mm grid, so it can only read high. Measured here:
+    // 0.011 vs 0.080 mm.
+    assert!(ce >= -1e-7 && ce < 0.25 * cg, "exact {ce} vs grid {cg}");
 }
