@@ -209,6 +209,25 @@ impl<T> Ord for Entry<T> {
     }
 }
 
+/// Euclidean norm; `f64::hypot` guards against overflow at several times the cost, and the
+/// coordinates here are node offsets of a few hundred at most.
+#[inline]
+fn norm(x: f64, y: f64) -> f64 {
+    (x * x + y * y).sqrt()
+}
+
+/// Distance from `p` to the segment `a`–`b`.
+fn point_seg(p: (f64, f64), a: (f64, f64), b: (f64, f64)) -> f64 {
+    let d = (b.0 - a.0, b.1 - a.1);
+    let l2 = d.0 * d.0 + d.1 * d.1;
+    let t = if l2 > 0.0 {
+        (((p.0 - a.0) * d.0 + (p.1 - a.1) * d.1) / l2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    norm(a.0 + t * d.0 - p.0, a.1 + t * d.1 - p.1)
+}
+
 /// Node-unit coordinates of machine XY.
 #[inline]
 fn to_uv(hg: &HeightGrid, p: (f64, f64)) -> (f64, f64) {
@@ -314,7 +333,7 @@ pub fn cl_point(hg: &HeightGrid, tool: &ToolShape, p: (f64, f64), slack: f64, ep
 fn point_rect(pr: &Prof, p: (f64, f64), b: &Rect, lb: &mut f64) -> f64 {
     let dx = (b.u0 - p.0).max(p.0 - b.u1).max(0.0);
     let dy = (b.v0 - p.1).max(p.1 - b.v1).max(0.0);
-    let f_near = pr.f(dx.hypot(dy));
+    let f_near = pr.f(norm(dx, dy));
     if !f_near.is_finite() {
         return f64::NEG_INFINITY;
     }
@@ -327,7 +346,7 @@ fn point_rect(pr: &Prof, p: (f64, f64), b: &Rect, lb: &mut f64) -> f64 {
     let mut all_in = true;
     for i in 0..4 {
         let (u, v) = b.corner(i);
-        let d = (u - p.0).hypot(v - p.1);
+        let d = norm(u - p.0, v - p.1);
         far = far.max(d);
         let f = pr.f(d);
         if f.is_finite() {
@@ -391,7 +410,8 @@ pub fn chord_excess_until(
     let pr = Prof::new(tool, slack, hg.spacing);
     let (a, b) = (to_uv(hg, a), to_uv(hg, b));
     let d = (b.0 - a.0, b.1 - a.1);
-    let len = pr.g * d.0.hypot(d.1);
+    let dn = norm(d.0, d.1);
+    let len = pr.g * dn;
     let at = |t: f64| (a.0 + t * d.0, a.1 + t * d.1);
     let lz = |t: f64| z.0 + t * (z.1 - z.0);
     let reach = pr.reach / hg.spacing;
@@ -399,12 +419,15 @@ pub fn chord_excess_until(
     let hi = (a.0.max(b.0), a.1.max(b.1));
     let mut initial: Vec<Piece> = cells_near(hg, lo, hi, reach)
         .filter(|&(ci, cj)| {
-            let (u, v) = (ci as f64, cj as f64);
-            seg_box_dist(a, b, (u, v), (u + 1.0, v + 1.0)) <= reach
+            // Cell centre within reach plus half the cell's diagonal (a cheap superset; the
+            // search drops cells that turn out to be out of reach).
+            let c = (ci as f64 + 0.5, cj as f64 + 0.5);
+            point_seg(c, a, b) <= reach + std::f64::consts::FRAC_1_SQRT_2
         })
         .map(|(ci, cj)| Piece::Cell(Rect::cell(hg, ci, cj), 0.0, 1.0))
         .collect();
     initial.push(Piece::Outside(0.0, 1.0));
+    let floor = |lb: f64| (lb + eps).max(0.0);
     let eval = |piece: &Piece, lb: &mut f64| match *piece {
         Piece::Outside(t0, t1) => {
             let (f0, f1) = (
@@ -427,19 +450,14 @@ pub fn chord_excess_until(
         }
         Piece::Cell(r, t0, t1) => {
             let (p0, p1) = (at(t0), at(t1));
-            let f_near = pr.f(seg_box_dist(p0, p1, (r.u0, r.v0), (r.u1, r.v1)));
-            if !f_near.is_finite() {
-                return f64::NEG_INFINITY;
-            }
             let (l0, l1) = (lz(t0), lz(t1));
-            let prism = r.hmax() - f_near - l0.min(l1);
             let mut best = f64::NEG_INFINITY;
             let mut far = 0.0f64;
             let mut all_in = true;
             for i in 0..4 {
                 let (u, v) = r.corner(i);
                 for (p, l) in [(p0, l0), (p1, l1)] {
-                    let dd = (u - p.0).hypot(v - p.1);
+                    let dd = norm(u - p.0, v - p.1);
                     far = far.max(dd);
                     let f = pr.f(dd);
                     if f.is_finite() {
@@ -451,11 +469,20 @@ pub fn chord_excess_until(
                     }
                 }
             }
-            if !all_in {
-                return prism;
+            let mut second = f64::INFINITY;
+            if all_in {
+                let (ax, ay, at) = (pr.g * (r.u1 - r.u0), pr.g * (r.v1 - r.v0), len * (t1 - t0));
+                second = best + pr.k(far) * (ax * ax + ay * ay + at * at) / 8.0;
+                // Pruned anyway: the prism bound (a distance search) cannot change that.
+                if second <= floor(*lb) {
+                    return second;
+                }
             }
-            let (ax, ay, at) = (pr.g * (r.u1 - r.u0), pr.g * (r.v1 - r.v0), len * (t1 - t0));
-            let second = best + pr.k(far) * (ax * ax + ay * ay + at * at) / 8.0;
+            let f_near = pr.f(seg_box_dist(p0, p1, (r.u0, r.v0), (r.u1, r.v1)));
+            if !f_near.is_finite() {
+                return f64::NEG_INFINITY;
+            }
+            let prism = r.hmax() - f_near - l0.min(l1);
             if second < prism {
                 second
             } else {
@@ -469,7 +496,7 @@ pub fn chord_excess_until(
             [Piece::Outside(t0, m), Piece::Outside(m, t1)]
         }
         Piece::Cell(r, t0, t1) => {
-            let (ax, ay, at) = (r.u1 - r.u0, r.v1 - r.v0, (t1 - t0) * d.0.hypot(d.1));
+            let (ax, ay, at) = (r.u1 - r.u0, r.v1 - r.v0, (t1 - t0) * dn);
             if at > ax.max(ay) {
                 let m = 0.5 * (t0 + t1);
                 [Piece::Cell(r, t0, m), Piece::Cell(r, m, t1)]
@@ -479,7 +506,6 @@ pub fn chord_excess_until(
             }
         }
     };
-    let floor = |lb: f64| (lb + eps).max(0.0);
     search(initial, f64::NEG_INFINITY, eval, split, floor, stop_above).0
 }
 
@@ -546,7 +572,7 @@ mod tests {
                     let (v0, v1) = (cj as f64 + t0, cj as f64 + t1);
                     let dx = (u0 - pu).max(pu - u1).max(0.0);
                     let dy = (v0 - pv).max(pv - v1).max(0.0);
-                    best = best.max(hmax - pr.f(dx.hypot(dy)));
+                    best = best.max(hmax - pr.f(norm(dx, dy)));
                 }
             }
         }
