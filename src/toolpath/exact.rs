@@ -311,6 +311,7 @@ fn search<T: Copy>(
 
 /// Bounds on the exact drop-cutter height at machine XY `p`, relaxed by `slack` mm:
 /// `lb ≤ CL ≤ ub` and `ub − lb ≤ eps` (unless [`MAX_SPLITS`] is reached).
+/// The grid must have at least 2×2 nodes (as [`super::placement::validate_depthmap`] ensures).
 pub fn cl_point(hg: &HeightGrid, tool: &ToolShape, p: (f64, f64), slack: f64, eps: f64) -> Bound {
     let pr = Prof::new(tool, slack, hg.spacing);
     let p = to_uv(hg, p);
