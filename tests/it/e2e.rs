@@ -124,6 +124,11 @@ fn skull_top_cut_matches_its_depth_map() {
         "simulated {sim_t:.1} s, estimated {est:.1} s"
     );
 
+    let b = prog.summary.budget;
+    eprintln!(
+        "skull top CL: {} samples, cl_eps {} mm, largest lift {:.5} mm (forced {:.5})",
+        b.cl_samples, b.cl_eps, b.cl_max_lift, b.cl_max_forced_lift
+    );
     let target = CutTarget::new(&dm, &s).unwrap();
     let cut = m.stock().unwrap();
     let (check, _) = target.check(cut, s.tolerance);
