@@ -13,18 +13,25 @@
 //!   coordinate rounding (`δ`) stay gouge-free.
 //!
 //! Speed: the dilation is decomposed into cell rows. For each distinct row distance `k` the
-//! structuring function along X is convex, so a 1-D dilation by it has a monotone argmax and is
-//! computed with a deque of candidates whose dominance intervals are found by galloping
-//! bisection: O(n log R) per row and level, O(pixels · R/pixel · log R) in all. The deque's
-//! constant is large (~40 ns a sample), so windows narrower than [`DEQUE_FROM`] cells use a
-//! register-blocked direct scan of the row window instead (O(R) per row sample, ~0.25 ns a
-//! term, so O(pixels · R²) for those tools): both give the same values (tested), the choice
-//! only changes speed. Bands of output rows run in parallel, each computing the cell-row
-//! dilations it needs into one cached row buffer (no full-grid intermediate); max is exact, so
-//! results do not depend on the thread count.
+//! structuring function along X is convex (`kernel.rs`). Bands of output rows run in
+//! parallel, each computing the cell-row dilations it needs and folding them straight into its
+//! rows (no full-grid intermediate). The row kernel is a register-blocked direct scan, O(R) per
+//! row sample and so O(pixels · R²) at worst, with branch-and-bound pruning: row gaps go in
+//! increasing order and a block of outputs skips every window segment whose best possible term
+//! cannot beat what its output rows already hold. Where the surface is smooth at the tool's
+//! scale the far, steep rows of the tool are skipped almost everywhere, so the work tends to
+//! O(pixels · R · contact rows). Pruning never changes a value (the bound is ≥ every skipped
+//! term). [`Kernel::Scan32`] runs the scan on f32 offsets (twice the SIMD lanes on the baseline
+//! x86-64 target), rounded so the result is never below the f64 one and at most `2·lift32`
+//! above it (`narrow.rs`); very wide windows use the f64 deque (O(log R) per sample). Max is
+//! exact, so results do not depend on the thread count.
+
+mod kernel;
+mod narrow;
 
 use super::placement::HeightGrid;
 use super::tool::ToolShape;
+use kernel::{dilate_fold, dilate_row, fold, Lane, RowSe};
 use rayon::prelude::*;
 
 /// Cells between nodes, each at its highest corner, padded on every side by `pad` cells at
@@ -141,20 +148,27 @@ pub fn cl_grid(hg: &HeightGrid, tool: &ToolShape, cover: Cover) -> ClGrid {
     cl_grid_from_cells(hg, &cells, tool, cover)
 }
 
-/// The 1-D row kernel. Both give identical values.
+/// The 1-D row kernel.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Kernel {
-    /// The deque when the row window is wide, else the direct scan (which is faster there).
+    /// [`Kernel::Scan32`] when the row window is narrower than [`SCAN32_UNTIL`] cells, else
+    /// f64 with the deque on rows at least [`DEQUE_FROM`] wide and the scan on the others.
     Auto,
-    /// Monotone deque with bisection: O(log w) per sample.
+    /// Monotone deque with bisection in f64: O(log w) per sample. Exact.
     Deque,
-    /// Direct vectorised scan over the window: O(w) per sample, ~0.3 ns per term.
+    /// Pruned direct scan in f64 over the window: O(w) per sample at worst. Exact.
     Scan,
+    /// The pruned scan on f32 offsets (twice the SIMD lanes), rounded conservatively and
+    /// lifted: never below the f64 result, at most `2 · lift32` above it.
+    Scan32,
 }
 
-/// Window width above which the deque beats the scan (measured: the deque costs ~40 ns per
-/// sample, the scan ~0.25 ns per window term).
+/// Window width from which the f64 deque beats the f64 scan (measured unpruned: the deque
+/// costs ~40 ns per sample, the scan ~0.25 ns per window term).
 pub const DEQUE_FROM: usize = 160;
+
+/// Window width up to which [`Kernel::Auto`] uses the f32 scan (~0.1 ns per term unpruned).
+pub const SCAN32_UNTIL: usize = 512;
 
 pub fn cl_grid_from_cells(
     hg: &HeightGrid,
@@ -165,20 +179,11 @@ pub fn cl_grid_from_cells(
     cl_grid_with(hg, cells, tool, cover, Kernel::Auto)
 }
 
-pub fn cl_grid_with(
-    hg: &HeightGrid,
-    cells: &Cells,
-    tool: &ToolShape,
-    cover: Cover,
-    kernel: Kernel,
-) -> ClGrid {
-    let (ax, ay) = (cover.ax as isize, cover.ay as isize);
-    let g = hg.spacing;
-    let (nw, nh) = (hg.width, hg.height);
+/// The 1-D structuring function for each row gap k (0..=kmax), over cell offsets o = ci − x.
+fn row_penalties(tool: &ToolShape, g: f64, cover: Cover) -> Vec<Option<(Vec<f64>, isize)>> {
+    let ax = cover.ax as isize;
     let kmax = ((tool.radius() + cover.slack) / g).ceil() as isize + 1;
-    let pad = cells.pad as isize;
-    // The 1-D structuring function for each row gap k, over cell offsets o = ci − x.
-    let ses: Vec<Option<(Vec<f64>, isize)>> = (0..=kmax)
+    (0..=kmax)
         .map(|k| {
             let mut se = Vec::new();
             let mut o_lo = None;
@@ -193,177 +198,141 @@ pub fn cl_grid_with(
             }
             o_lo.map(|o| (se, o))
         })
-        .collect();
-    // Bands of output rows, each computing the cell-row dilations it needs into one row
-    // buffer and folding them in at once: everything stays in cache. Max is exact, so the
-    // order of folding (and the thread count) cannot change a value.
+        .collect()
+}
+
+fn max_penalty(ses: &[Option<(Vec<f64>, isize)>]) -> f64 {
+    ses.iter()
+        .flatten()
+        .flat_map(|(se, _)| se.iter().copied())
+        .fold(0.0, f64::max)
+}
+
+/// The margin `M` of [`Kernel::Scan32`] for these cells and this tool (mm; see
+/// `cls/narrow.rs`): its values are never below the f64 ones and at most `2·M` above. `None`
+/// if a height is not finite (then `Scan32` falls back to the exact f64 scan).
+pub fn lift32(cells: &Cells, tool: &ToolShape, cover: Cover) -> Option<f64> {
+    let s_max = max_penalty(&row_penalties(tool, cells.spacing, cover));
+    narrow::Narrow::new(cells).map(|n| n.margin(s_max))
+}
+
+pub fn cl_grid_with(
+    hg: &HeightGrid,
+    cells: &Cells,
+    tool: &ToolShape,
+    cover: Cover,
+    kernel: Kernel,
+) -> ClGrid {
+    let ses = row_penalties(tool, hg.spacing, cover);
+    let widest = ses.iter().flatten().map(|(se, _)| se.len()).max().unwrap_or(0);
+    let narrow = match kernel {
+        Kernel::Scan32 => true,
+        Kernel::Auto => widest < SCAN32_UNTIL,
+        Kernel::Deque | Kernel::Scan => false,
+    };
+    let z = match narrow.then(|| narrow::Narrow::new(cells)).flatten() {
+        Some(n) => {
+            let lift0 = n.lift0(max_penalty(&ses));
+            let ses32: Vec<Option<RowSe<f32>>> = ses
+                .iter()
+                .map(|e| {
+                    e.as_ref().map(|(se, o)| {
+                        RowSe::new(se.iter().map(|&p| narrow::down32(p)).collect(), *o)
+                    })
+                })
+                .collect();
+            let v = dilate_bands::<f32, 32>(hg, &n.m, cells, &ses32, cover, &|_| false);
+            v.par_iter()
+                .map(|&v| n.widen(v, lift0))
+                .collect()
+        }
+        None => {
+            let ses64: Vec<Option<RowSe<f64>>> = ses
+                .into_iter()
+                .map(|e| e.map(|(se, o)| RowSe::new(se, o)))
+                .collect();
+            let deque = |w: usize| match kernel {
+                Kernel::Deque => true,
+                Kernel::Scan | Kernel::Scan32 => false,
+                Kernel::Auto => w >= DEQUE_FROM,
+            };
+            dilate_bands::<f64, 16>(hg, &cells.m, cells, &ses64, cover, &deque)
+        }
+    };
+    ClGrid {
+        width: hg.width,
+        height: hg.height,
+        z,
+        cover,
+    }
+}
+
+/// The dilation of the padded cell grid `m` (layout of `cells`) by the row penalties, at the
+/// nodes of `hg`. Bands of output rows run in parallel, each computing the cell-row dilations
+/// it needs and folding them straight into its rows: everything stays in cache. Row gaps go
+/// in increasing order so the near rows set the floor that prunes the far ones. Max is exact,
+/// so neither the order of folding nor the thread count can change a value.
+fn dilate_bands<T: Lane, const B: usize>(
+    hg: &HeightGrid,
+    m: &[T],
+    cells: &Cells,
+    ses: &[Option<RowSe<T>>],
+    cover: Cover,
+    deque: &(dyn Fn(usize) -> bool + Sync),
+) -> Vec<T> {
+    let ay = cover.ay as isize;
+    let (nw, nh) = (hg.width, hg.height);
+    let pad = cells.pad as isize;
     const BAND: usize = 128;
-    let mut cl = vec![f64::NEG_INFINITY; nw * nh];
+    let mut cl = vec![T::NEG_INF; nw * nh];
     cl.par_chunks_mut(nw * BAND)
         .enumerate()
         .for_each(|(bi, cl_band)| {
             let y0 = (bi * BAND) as isize;
             let y1 = y0 + (cl_band.len() / nw) as isize;
-            let mut trow = vec![0.0f64; nw];
+            let mut trow = vec![T::NEG_INF; nw];
+            let mut outs: Vec<usize> = Vec::new();
             for (k, entry) in ses.iter().enumerate() {
-                let Some((se, o_lo)) = entry else { continue };
+                let Some(rs) = entry else { continue };
                 let k = k as isize;
-                // Cell rows (unpadded) this band needs at gap k, and the output rows each feeds.
-                let (a, b) = if k == 0 {
-                    ((y0 - ay - 1, y1 - 1 + ay), (0, -1))
+                // Cell rows (unpadded) this band needs at gap k: output row y takes cell rows
+                // y − ay − 1 ..= y + ay at gap 0, and y + ay + k, y − ay − 1 − k at gap k.
+                let (lo, hi) = if k == 0 {
+                    (y0 - ay - 1, y1 - 1 + ay)
                 } else {
-                    (
-                        (y0 + ay + k, y1 - 1 + ay + k),
-                        (y0 - ay - 1 - k, y1 - 2 - ay - k),
-                    )
+                    (y0 - ay - 1 - k, y1 - 1 + ay + k)
                 };
-                let lo = if b.0 <= b.1 { a.0.min(b.0) } else { a.0 };
-                let hi = a.1.max(b.1);
                 for cj in lo..=hi {
-                    let in_a = (a.0..=a.1).contains(&cj);
-                    let in_b = (b.0..=b.1).contains(&cj);
-                    if !in_a && !in_b {
-                        continue;
-                    }
-                    let j = (cj + pad) as usize;
-                    let row = &cells.m[j * cells.w..(j + 1) * cells.w];
-                    let deque = match kernel {
-                        Kernel::Auto => se.len() >= DEQUE_FROM,
-                        Kernel::Deque => true,
-                        Kernel::Scan => false,
-                    };
-                    if deque {
-                        dilate_row(row, se, o_lo + pad, &mut trow);
-                    } else {
-                        scan_row(row, se, (o_lo + pad) as usize, &mut trow);
-                    }
-                    let mut fold = |y: isize| {
+                    outs.clear();
+                    let mut push = |y: isize| {
                         if y >= y0 && y < y1 {
-                            let off = (y - y0) as usize * nw;
-                            acc(&mut cl_band[off..off + nw], &trow);
+                            outs.push((y - y0) as usize * nw);
                         }
                     };
                     if k == 0 {
-                        for y in (cj - ay)..=(cj + ay + 1) {
-                            fold(y);
+                        (cj - ay..=cj + ay + 1).for_each(&mut push);
+                    } else {
+                        push(cj - ay - k);
+                        push(cj + ay + 1 + k);
+                    }
+                    if outs.is_empty() {
+                        continue;
+                    }
+                    let j = (cj + pad) as usize;
+                    let row = &m[j * cells.w..(j + 1) * cells.w];
+                    let base = rs.o_lo + pad;
+                    if deque(rs.se.len()) {
+                        dilate_row(row, &rs.se, base, &mut trow);
+                        for &off in &outs {
+                            fold(&mut cl_band[off..off + nw], &trow);
                         }
                     } else {
-                        fold(cj - ay - k);
-                        fold(cj + ay + 1 + k);
+                        dilate_fold::<T, B>(row, rs, base as usize, cl_band, &outs, nw, k > 0);
                     }
                 }
             }
         });
-    ClGrid {
-        width: nw,
-        height: nh,
-        z: cl,
-        cover,
-    }
-}
-
-#[inline]
-fn acc(out: &mut [f64], src: &[f64]) {
-    for (o, &s) in out.iter_mut().zip(src) {
-        *o = if s > *o { s } else { *o };
-    }
-}
-
-/// `out[x] = max_i row[x + base + i] − se[i]` by direct scan (any `se`). Blocks of 8
-/// outputs stay in registers across the window so the loop is loads, subtracts and maxes.
-fn scan_row(row: &[f64], se: &[f64], base: usize, out: &mut [f64]) {
-    const B: usize = 8;
-    let n = out.len();
-    let mut x = 0;
-    while x + B <= n {
-        let mut acc = [f64::NEG_INFINITY; B];
-        for (i, &e) in se.iter().enumerate() {
-            let src: &[f64; B] = row[base + x + i..base + x + i + B]
-                .try_into()
-                .expect("slice of length B");
-            for l in 0..B {
-                let c = src[l] - e;
-                // A plain select (not f64::max, whose NaN rule blocks vectorisation).
-                acc[l] = if c > acc[l] { c } else { acc[l] };
-            }
-        }
-        out[x..x + B].copy_from_slice(&acc);
-        x += B;
-    }
-    for (xx, o) in out.iter_mut().enumerate().skip(x) {
-        let mut m = f64::NEG_INFINITY;
-        for (i, &e) in se.iter().enumerate() {
-            let c = row[base + xx + i] - e;
-            m = if c > m { c } else { m };
-        }
-        *o = m;
-    }
-}
-
-/// `out[x] = max_i row[x + base + i] − se[i]` for a convex `se`, via a monotone deque.
-fn dilate_row(row: &[f64], se: &[f64], base: isize, out: &mut [f64]) {
-    let n = out.len() as isize;
-    let w = se.len() as isize;
-    // Candidate q is valid for x in [q − base − w + 1, q − base].
-    let val = |q: isize, x: isize| row[q as usize] - se[(q - x - base) as usize];
-    let last_x = |q: isize| q - base;
-    // A deque as a vector with a head index: candidates in increasing q, each with the first
-    // x from which it beats every older candidate still held.
-    let cap = (n + w) as usize;
-    let mut qs: Vec<isize> = Vec::with_capacity(cap);
-    let mut starts: Vec<isize> = Vec::with_capacity(cap);
-    let mut head = 0usize;
-    let mut next_q = base;
-    for x in 0..n {
-        // Expiry is monotone in q, so expired candidates are all at the front.
-        while head < qs.len() && last_x(qs[head]) < x {
-            head += 1;
-        }
-        while next_q < x + base + w {
-            let q = next_q;
-            next_q += 1;
-            let start = loop {
-                if qs.len() == head {
-                    break x;
-                }
-                let (b, bs) = (qs[qs.len() - 1], starts[qs.len() - 1]);
-                let s = bs.max(x);
-                if val(q, s) >= val(b, s) {
-                    qs.pop();
-                    starts.pop();
-                    continue;
-                }
-                // First x in (s, last_x(b)] where q wins, else just after b expires. The
-                // crossing tends to lie early, so gallop from the start.
-                let (mut lo, mut hi) = (s, last_x(b) + 1);
-                let mut step = 1;
-                while hi - lo > 1 {
-                    let probe = (lo + step).min(hi - 1);
-                    if val(q, probe) >= val(b, probe) {
-                        hi = probe;
-                        break;
-                    }
-                    lo = probe;
-                    step *= 2;
-                }
-                while hi - lo > 1 {
-                    let mid = lo + (hi - lo) / 2;
-                    if val(q, mid) >= val(b, mid) {
-                        hi = mid;
-                    } else {
-                        lo = mid;
-                    }
-                }
-                break hi;
-            };
-            qs.push(q);
-            starts.push(start);
-        }
-        while head + 1 < qs.len() && starts[head + 1] <= x {
-            head += 1;
-        }
-        out[x as usize] = val(qs[head], x);
-    }
+    cl
 }
 
 /// Conservative CL bound for every tool position on the segment `a`–`b` (machine XY), grown by
@@ -528,6 +497,80 @@ mod tests {
         }
     }
 
+    /// The f64 scan must equal the reference bit for bit (same terms, exact max, pruning only
+    /// skips); the deque up to its argmax search; the f32 scan (and `Auto`, which picks it
+    /// here) never below, and at most the stated margin above.
+    fn assert_within(kernel: Kernel, got: f64, want: f64, lift: f64, at: (usize, usize)) {
+        match kernel {
+            Kernel::Scan => assert_eq!(got, want, "{kernel:?} at {at:?}"),
+            Kernel::Deque => assert!((got - want).abs() < 1e-9, "{kernel:?} at {at:?}"),
+            Kernel::Scan32 | Kernel::Auto => assert!(
+                got >= want && got - want <= 2.0 * lift,
+                "{kernel:?} at {at:?}: {got} vs {want}, lift {lift}"
+            ),
+        }
+    }
+
+    #[test]
+    fn f32_stays_conservative_far_from_zero() {
+        // Heights near 1000 mm: f32 offsets from the grid's middle keep the rounding small,
+        // the f64 parts of the bound grow, and the lift must still cover both and stay tiny.
+        let mut hg = random_grid(41, 37, 29, 0.9);
+        hg.h.iter_mut().for_each(|z| *z = 1000.0 + *z * 1.37);
+        hg.outside = 997.3;
+        for tool in TOOLS {
+            let cover = Cover {
+                ax: 1,
+                ay: 0,
+                slack: 0.0003,
+            };
+            let cells = Cells::new(&hg, pad_for(&tool, hg.spacing, cover));
+            let lift = lift32(&cells, &tool, cover).unwrap();
+            assert!(lift < 1e-5, "{lift}");
+            let cl = cl_grid_with(&hg, &cells, &tool, cover, Kernel::Scan32);
+            let exact = cl_grid_with(&hg, &cells, &tool, cover, Kernel::Scan);
+            for r in 0..hg.height {
+                for c in 0..hg.width {
+                    let want = reference_cl_cells(&cells, &tool, cover, c, r);
+                    assert_eq!(exact.at(c, r), want);
+                    assert_within(Kernel::Scan32, cl.at(c, r), want, lift, (c, r));
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn rounding_helpers_are_directed() {
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(4);
+        for _ in 0..10_000 {
+            let x: f64 = rng.random_range(-2000.0..2000.0) * 10f64.powi(rng.random_range(-9..3));
+            assert!(narrow::up32(x) as f64 >= x && narrow::down32(x) as f64 <= x, "{x}");
+            assert!((narrow::up32(x) as f64 - x).abs() <= x.abs() * 2f64.powi(-23));
+            assert!((narrow::down32(x) as f64 - x).abs() <= x.abs() * 2f64.powi(-23));
+        }
+    }
+
+    #[test]
+    fn same_values_on_one_thread() {
+        let hg = random_grid(22, 41, 290, 0.6);
+        let tool = ToolShape::Ball { d: 2.4 };
+        let cover = Cover {
+            ax: 1,
+            ay: 0,
+            slack: 0.0,
+        };
+        let cells = Cells::new(&hg, pad_for(&tool, hg.spacing, cover));
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        for kernel in [Kernel::Auto, Kernel::Scan, Kernel::Deque, Kernel::Scan32] {
+            let many = cl_grid_with(&hg, &cells, &tool, cover, kernel);
+            let single = one.install(|| cl_grid_with(&hg, &cells, &tool, cover, kernel));
+            assert!(many.z.iter().zip(&single.z).all(|(a, b)| a.to_bits() == b.to_bits()));
+        }
+    }
+
     const TOOLS: [ToolShape; 3] = [
         ToolShape::Ball { d: 2.0 },
         ToolShape::Flat { d: 1.5 },
@@ -556,16 +599,13 @@ mod tests {
                 },
             ] {
                 let cells = Cells::new(&hg, pad_for(tool, hg.spacing, cover));
-                for kernel in [Kernel::Deque, Kernel::Scan] {
+                let lift = lift32(&cells, tool, cover).unwrap();
+                for kernel in [Kernel::Deque, Kernel::Scan, Kernel::Scan32, Kernel::Auto] {
                     let cl = cl_grid_with(&hg, &cells, tool, cover, kernel);
                     for r in 0..hg.height {
                         for c in 0..hg.width {
                             let want = reference_cl_cells(&cells, tool, cover, c, r);
-                            let got = cl.at(c, r);
-                            assert!(
-                                (got - want).abs() < 1e-9,
-                                "{kernel:?} {tool} {cover:?} node ({c},{r}): {got} vs {want}"
-                            );
+                            assert_within(kernel, cl.at(c, r), want, lift, (c, r));
                         }
                     }
                 }
@@ -618,11 +658,14 @@ mod tests {
             },
         ] {
             let cells = Cells::new(&hg, pad_for(&tool, hg.spacing, cover));
-            let cl = cl_grid_with(&hg, &cells, &tool, cover, Kernel::Auto);
-            for r in 0..hg.height {
-                for c in 0..hg.width {
-                    let want = reference_cl_cells(&cells, &tool, cover, c, r);
-                    assert!((cl.at(c, r) - want).abs() < 1e-9, "({c},{r}) {cover:?}");
+            let lift = lift32(&cells, &tool, cover).unwrap();
+            for kernel in [Kernel::Auto, Kernel::Scan] {
+                let cl = cl_grid_with(&hg, &cells, &tool, cover, kernel);
+                for r in 0..hg.height {
+                    for c in 0..hg.width {
+                        let want = reference_cl_cells(&cells, &tool, cover, c, r);
+                        assert_within(kernel, cl.at(c, r), want, lift, (c, r));
+                    }
                 }
             }
         }
