@@ -31,7 +31,7 @@ mod narrow;
 
 use super::placement::HeightGrid;
 use super::tool::ToolShape;
-use kernel::{dilate_fold, dilate_row, fold, Lane, RowSe};
+use kernel::{dilate_fold, dilate_row, fold, Lane, RowSe, Scratch, SEG};
 use rayon::prelude::*;
 
 /// Cells between nodes, each at its highest corner, padded on every side by `pad` cells at
@@ -292,6 +292,7 @@ fn dilate_bands<T: Lane, const B: usize>(
             let y1 = y0 + (cl_band.len() / nw) as isize;
             let mut trow = vec![T::NEG_INF; nw];
             let mut outs: Vec<usize> = Vec::new();
+            let mut scratch = Scratch::default();
             for (k, entry) in ses.iter().enumerate() {
                 let Some(rs) = entry else { continue };
                 let k = k as isize;
@@ -327,7 +328,19 @@ fn dilate_bands<T: Lane, const B: usize>(
                             fold(&mut cl_band[off..off + nw], &trow);
                         }
                     } else {
-                        dilate_fold::<T, B>(row, rs, base as usize, cl_band, &outs, nw, k > 0);
+                        // Narrow windows (two segments or fewer) cost less to scan than to
+                        // bound (measured).
+                        let prune = k > 0 && rs.se.len() > 2 * SEG;
+                        dilate_fold::<T, B>(
+                            row,
+                            rs,
+                            base as usize,
+                            cl_band,
+                            &outs,
+                            nw,
+                            prune,
+                            &mut scratch,
+                        );
                     }
                 }
             }

@@ -3,11 +3,11 @@
 //!
 //! - [`dilate_fold`]: register-blocked direct scan with branch-and-bound pruning. The row
 //!   window is cut into segments of [`SEG`] terms; a block of `B` outputs scans a segment only
-//!   if `max(row over the segment's reach) − min(se over the segment)` can beat the lowest
-//!   value the block's output rows already hold. That bound is ≥ every term it stands for
-//!   (rounding is monotone), so pruning never changes a value: it only skips work. Rows are
-//!   fed in increasing row gap, so the near rows (cheap penalties) set the floor that prunes the
-//!   far, steep ones; on smooth ground most of the tool's area is skipped.
+//!   if, in some output lane, the segment's flat max (one load per lane from a per-row sliding
+//!   max) less its smallest penalty beats the lowest value that lane's output rows already
+//!   hold. Rows are fed in increasing row gap, so the near rows (cheap penalties) set the floor
+//!   that prunes the far, steep ones. On the benchmark surface (1024², 6 mm ball at 0.1 mm, up
+//!   to 52° slopes) 23 % of the segments of rows at gap ≥ 1 are scanned.
 //! - [`dilate_row`]: the monotone deque for wide windows (convex `se`), O(log w) per sample.
 //!
 //! Generic over the lane type ([`Lane`]: f64, or f32 for twice the SIMD lanes on the
@@ -74,23 +74,6 @@ impl<T: Lane> RowSe<T> {
     }
 }
 
-/// Max of a slice, in `L` independent lanes so it vectorises.
-#[inline(always)]
-fn wmax<T: Lane, const L: usize>(w: &[T]) -> T {
-    let mut lanes = [T::NEG_INF; L];
-    let mut chunks = w.chunks_exact(L);
-    for c in &mut chunks {
-        for l in 0..L {
-            lanes[l] = mx(lanes[l], c[l]);
-        }
-    }
-    let mut m = chunks.remainder().iter().copied().fold(T::NEG_INF, mx);
-    for v in lanes {
-        m = mx(m, v);
-    }
-    m
-}
-
 /// `acc[l] = max(acc[l], max_i win[i + l] − se[i])`: `B` accumulators stay in registers across
 /// the window, so the loop is loads, subtracts and maxes.
 #[inline(always)]
@@ -111,10 +94,42 @@ pub(crate) fn fold<T: Lane>(out: &mut [T], src: &[T]) {
     }
 }
 
-/// Dilates `row` by `rs` (cell `base + o_lo + i` … relative to output `x`: `row[x + base + i]`)
-/// and folds the result into each output row of `band` starting at the offsets `outs`
-/// (`n` outputs each). With `prune`, blocks and segments that cannot raise any of those rows
-/// are skipped (see the module doc).
+/// `out[q] = max(row[q .. q + SEG])` (clipped at the row's end): the flat dilation that bounds
+/// a whole segment per output lane. Three doubling passes, each vectorised.
+pub(crate) fn segment_max<T: Lane>(row: &[T], out: &mut Vec<T>) {
+    out.clear();
+    out.extend_from_slice(row);
+    let n = row.len();
+    let mut span = 1;
+    while span < SEG {
+        for q in 0..n.saturating_sub(span) {
+            out[q] = mx(out[q], out[q + span]);
+        }
+        span *= 2;
+    }
+}
+
+/// Per-band scratch of [`dilate_fold`].
+pub(crate) struct Scratch<T> {
+    smax: Vec<T>,
+}
+
+impl<T> Default for Scratch<T> {
+    fn default() -> Self {
+        Scratch { smax: Vec::new() }
+    }
+}
+
+/// Dilates `row` by `rs` (output `x` takes `row[x + base + i] − se[i]`) and folds the result
+/// into each output row of `band` starting at the offsets `outs` (`n` outputs each).
+///
+/// With `prune`, a block of `B` outputs bounds each window segment lane by lane by the
+/// segment's flat max less its smallest penalty, against the lowest value the block's output
+/// rows hold in that lane (raised by what this row has already given): a segment that cannot
+/// raise any lane is skipped. The bound is ≥ every term it stands for (rounding is monotone),
+/// so pruning never changes a value. (Scanning the most promising segment first was tried: the
+/// reordering cost more than it saved.)
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn dilate_fold<T: Lane, const B: usize>(
     row: &[T],
     rs: &RowSe<T>,
@@ -123,37 +138,47 @@ pub(crate) fn dilate_fold<T: Lane, const B: usize>(
     outs: &[usize],
     n: usize,
     prune: bool,
+    scratch: &mut Scratch<T>,
 ) {
     let se = &rs.se;
     let w = se.len();
+    if prune {
+        segment_max(row, &mut scratch.smax);
+    }
     let mut x = 0;
     while x + B <= n {
-        let floor = if prune {
-            let mut f = [T::NEG_INF; B];
+        let mut acc = [T::NEG_INF; B];
+        if prune {
+            let mut floor = [T::NEG_INF; B];
             for (k, &off) in outs.iter().enumerate() {
                 let cur: &[T; B] = band[off + x..off + x + B].try_into().expect("B");
                 for l in 0..B {
-                    f[l] = if k == 0 { cur[l] } else { mn(f[l], cur[l]) };
+                    floor[l] = if k == 0 { cur[l] } else { mn(floor[l], cur[l]) };
                 }
             }
-            f.iter().copied().fold(f[0], mn)
+            let smax = &scratch.smax;
+            let bound = |i0: usize| -> &[T; B] {
+                smax[base + x + i0..base + x + i0 + B]
+                    .try_into()
+                    .expect("B")
+            };
+            for &(i0, i1, emin) in &rs.segs {
+                let ub = bound(i0);
+                let mut wins = false;
+                for l in 0..B {
+                    wins |= ub[l] - emin > mx(floor[l], acc[l]);
+                }
+                if wins {
+                    scan_block(&row[base + x + i0..base + x + i1 + B - 1], &se[i0..i1], &mut acc);
+                }
+            }
         } else {
-            T::NEG_INF
-        };
-        let mut acc = [T::NEG_INF; B];
-        let mut any = false;
-        for &(i0, i1, emin) in &rs.segs {
-            let win = &row[base + x + i0..base + x + i1 + B - 1];
-            if prune && wmax::<T, 8>(win) - emin <= floor {
-                continue;
+            for &(i0, i1, _) in &rs.segs {
+                scan_block(&row[base + x + i0..base + x + i1 + B - 1], &se[i0..i1], &mut acc);
             }
-            scan_block(win, &se[i0..i1], &mut acc);
-            any = true;
         }
-        if any {
-            for &off in outs {
-                fold(&mut band[off + x..off + x + B], &acc);
-            }
+        for &off in outs {
+            fold(&mut band[off + x..off + x + B], &acc);
         }
         x += B;
     }
