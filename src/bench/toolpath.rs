@@ -167,6 +167,17 @@ pub fn region_settings(dm: &DepthMap, refine: usize) -> ToolpathSettings {
     s
 }
 
+/// The f32 kernel's stated margin and the excess over the exact f64 result it measured.
+fn margin_note(r: &crate::toolpath::BenchReport) -> String {
+    match (r.margin_mm, r.over_f64_min, r.over_f64_max) {
+        (Some(m), Some(lo), Some(hi)) => format!(
+            "; f32 kernel: {lo:.1e}..{hi:.1e} mm over the f64 result (bound 0..{:.1e})",
+            2.0 * m
+        ),
+        _ => String::new(),
+    }
+}
+
 /// Tolerance for a scallop target with a quarter of it for simplification (as
 /// `isomill toolpath --scallop` chooses).
 fn tolerance_for(scallop: f64) -> f64 {
@@ -200,7 +211,7 @@ pub fn run(
     let cl = bench_cl_surface(p.cl_size, 0.1, &ball6, Kernel::Auto);
     summary += &format!(
         "CL surface {n}×{n}, ball 6 mm, 0.1 mm pixels, {} threads: {:.3} s (cpu {}), target {} s: {}; \
-         tight bound {:.3} s more\n",
+         tight bound {:.3} s more{}\n",
         cl.threads,
         cl.seconds,
         cl.cpu_seconds.map_or("n/a".into(), |c| format!("{c:.3} s")),
@@ -213,7 +224,20 @@ pub fn run(
             "NOT met"
         },
         cl.tight_seconds,
+        margin_note(&cl),
         n = cl.size,
+    );
+    // The finishing tool of the sweep at its pixel size, for comparison.
+    let ball3 = ToolShape::Ball { d: 3.0 };
+    let cl3 = bench_cl_surface(p.cl_size, 0.2, &ball3, Kernel::Auto);
+    summary += &format!(
+        "CL surface {n}×{n}, ball 3 mm, 0.2 mm pixels, {} threads: {:.3} s (cpu {}){}\n",
+        cl3.threads,
+        cl3.seconds,
+        cl3.cpu_seconds
+            .map_or("n/a".into(), |c| format!("{c:.3} s")),
+        margin_note(&cl3),
+        n = cl3.size,
     );
     let _ = writeln!(log, "{}", summary.trim_end());
     let spec = PhantomSpec {

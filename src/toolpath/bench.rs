@@ -1,7 +1,7 @@
 //! The CL-surface benchmark the lead's `isomill bench toolpath` calls (measured, never
 //! asserted).
 
-use super::cls::{cl_grid_with, pad_for, Cells, Cover, Kernel};
+use super::cls::{cl_grid_with, lift32, pad_for, Cells, Cover, Kernel};
 use super::placement::HeightGrid;
 use super::tight::tight_cl;
 use serde::Serialize;
@@ -26,6 +26,12 @@ pub struct BenchReport {
     pub excess_max: f64,
     /// The smallest such difference: negative would be a gouge (never seen).
     pub excess_min: f64,
+    /// [`Kernel::Scan32`]'s stated margin `M` (values at most `2·M` above the exact f64 cell-max
+    /// result, never below), mm, and the largest difference measured against that f64 result
+    /// (the f64 scan, run after the timing). `None` for the f64 kernels.
+    pub margin_mm: Option<f64>,
+    pub over_f64_max: Option<f64>,
+    pub over_f64_min: Option<f64>,
     /// The same for min(cell-max, tight) ([`super::tight`]), and the tight grid's own time.
     pub tight_seconds: f64,
     pub tight_excess_mean: f64,
@@ -81,6 +87,21 @@ pub fn bench_cl_surface(
     let cl = cl_grid_with(&hg, &cells, tool, cover, kernel);
     let seconds = t0.elapsed().as_secs_f64();
     let cpu_seconds = c0.zip(cpu_time()).map(|(a, b)| b - a);
+    let narrow = match kernel {
+        Kernel::Scan32 | Kernel::Auto => lift32(&cells, tool, cover),
+        Kernel::Deque | Kernel::Scan => None,
+    };
+    let (over_f64_max, over_f64_min) = match narrow {
+        Some(_) => {
+            let exact = cl_grid_with(&hg, &cells, tool, cover, Kernel::Scan);
+            let d = cl.z.iter().zip(&exact.z).map(|(a, b)| a - b);
+            let (lo, hi) = d.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+                (lo.min(v), hi.max(v))
+            });
+            (Some(hi), Some(lo))
+        }
+        None => (None, None),
+    };
     let t1 = std::time::Instant::now();
     let (tight, _) = tight_cl(&hg, tool, cover);
     let tight_seconds = t1.elapsed().as_secs_f64();
@@ -104,6 +125,9 @@ pub fn bench_cl_surface(
         excess_mean: sum / probes as f64,
         excess_max: max,
         excess_min: min,
+        margin_mm: narrow,
+        over_f64_max,
+        over_f64_min,
         tight_seconds,
         tight_excess_mean: tsum / probes as f64,
         tight_excess_max: tmax,

@@ -53,21 +53,29 @@ impl Cells {
     pub fn new(hg: &HeightGrid, pad: usize) -> Cells {
         let (w, h) = (hg.width - 1 + 2 * pad, hg.height - 1 + 2 * pad);
         let mut m = vec![hg.outside; w * h];
-        let mut max_spread = 0.0f64;
-        for cj in 0..hg.height - 1 {
-            for ci in 0..hg.width - 1 {
-                let c = [
-                    hg.at(ci, cj),
-                    hg.at(ci + 1, cj),
-                    hg.at(ci, cj + 1),
-                    hg.at(ci + 1, cj + 1),
-                ];
-                let hi = c.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-                let lo = c.iter().copied().fold(f64::INFINITY, f64::min);
-                max_spread = max_spread.max(hi - lo);
-                m[(cj + pad) * w + ci + pad] = hi;
-            }
-        }
+        // Rows in parallel; the spread is a max, so the split cannot change it.
+        let max_spread = m
+            .par_chunks_mut(w)
+            .enumerate()
+            .filter(|(j, _)| (pad..pad + hg.height - 1).contains(j))
+            .map(|(j, row)| {
+                let cj = j - pad;
+                let mut spread = 0.0f64;
+                for ci in 0..hg.width - 1 {
+                    let c = [
+                        hg.at(ci, cj),
+                        hg.at(ci + 1, cj),
+                        hg.at(ci, cj + 1),
+                        hg.at(ci + 1, cj + 1),
+                    ];
+                    let hi = c.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                    let lo = c.iter().copied().fold(f64::INFINITY, f64::min);
+                    spread = spread.max(hi - lo);
+                    row[ci + pad] = hi;
+                }
+                spread
+            })
+            .reduce(|| 0.0, f64::max);
         Cells {
             pad,
             w,
@@ -224,7 +232,12 @@ pub fn cl_grid_with(
     kernel: Kernel,
 ) -> ClGrid {
     let ses = row_penalties(tool, hg.spacing, cover);
-    let widest = ses.iter().flatten().map(|(se, _)| se.len()).max().unwrap_or(0);
+    let widest = ses
+        .iter()
+        .flatten()
+        .map(|(se, _)| se.len())
+        .max()
+        .unwrap_or(0);
     let narrow = match kernel {
         Kernel::Scan32 => true,
         Kernel::Auto => widest < SCAN32_UNTIL,
@@ -242,9 +255,7 @@ pub fn cl_grid_with(
                 })
                 .collect();
             let v = dilate_bands::<f32, 32>(hg, &n.m, cells, &ses32, cover, &|_| false);
-            v.par_iter()
-                .map(|&v| n.widen(v, lift0))
-                .collect()
+            v.par_iter().map(|&v| n.widen(v, lift0)).collect()
         }
         None => {
             let ses64: Vec<Option<RowSe<f64>>> = ses
@@ -557,7 +568,10 @@ mod tests {
         let mut rng = rand_pcg::Pcg64::seed_from_u64(4);
         for _ in 0..10_000 {
             let x: f64 = rng.random_range(-2000.0..2000.0) * 10f64.powi(rng.random_range(-9..3));
-            assert!(narrow::up32(x) as f64 >= x && narrow::down32(x) as f64 <= x, "{x}");
+            assert!(
+                narrow::up32(x) as f64 >= x && narrow::down32(x) as f64 <= x,
+                "{x}"
+            );
             assert!((narrow::up32(x) as f64 - x).abs() <= x.abs() * 2f64.powi(-23));
             assert!((narrow::down32(x) as f64 - x).abs() <= x.abs() * 2f64.powi(-23));
         }
@@ -580,7 +594,11 @@ mod tests {
         for kernel in [Kernel::Auto, Kernel::Scan, Kernel::Deque, Kernel::Scan32] {
             let many = cl_grid_with(&hg, &cells, &tool, cover, kernel);
             let single = one.install(|| cl_grid_with(&hg, &cells, &tool, cover, kernel));
-            assert!(many.z.iter().zip(&single.z).all(|(a, b)| a.to_bits() == b.to_bits()));
+            assert!(many
+                .z
+                .iter()
+                .zip(&single.z)
+                .all(|(a, b)| a.to_bits() == b.to_bits()));
         }
     }
 

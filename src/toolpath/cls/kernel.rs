@@ -17,7 +17,9 @@
 use std::ops::Sub;
 
 /// A height type the kernels run on.
-pub(crate) trait Lane: Copy + PartialOrd + Sub<Output = Self> + Send + Sync + 'static {
+pub(crate) trait Lane:
+    Copy + PartialOrd + Sub<Output = Self> + Send + Sync + 'static
+{
     const NEG_INF: Self;
 }
 
@@ -169,12 +171,20 @@ pub(crate) fn dilate_fold<T: Lane, const B: usize>(
                     wins |= ub[l] - emin > mx(floor[l], acc[l]);
                 }
                 if wins {
-                    scan_block(&row[base + x + i0..base + x + i1 + B - 1], &se[i0..i1], &mut acc);
+                    scan_block(
+                        &row[base + x + i0..base + x + i1 + B - 1],
+                        &se[i0..i1],
+                        &mut acc,
+                    );
                 }
             }
         } else {
             for &(i0, i1, _) in &rs.segs {
-                scan_block(&row[base + x + i0..base + x + i1 + B - 1], &se[i0..i1], &mut acc);
+                scan_block(
+                    &row[base + x + i0..base + x + i1 + B - 1],
+                    &se[i0..i1],
+                    &mut acc,
+                );
             }
         }
         for &off in outs {
