@@ -575,6 +575,16 @@ mod tests {
             assert!((narrow::up32(x) as f64 - x).abs() <= x.abs() * 2f64.powi(-23));
             assert!((narrow::down32(x) as f64 - x).abs() <= x.abs() * 2f64.powi(-23));
         }
+        // Edges: zero, below the smallest f32, either sign.
+        for x in [0.0, 1e-50, -1e-50, 1e-40, -1e-40, 0.1, -0.1, 3.0] {
+            assert!(
+                narrow::up32(x) as f64 >= x && narrow::down32(x) as f64 <= x,
+                "{x}"
+            );
+        }
+        assert_eq!(narrow::up32(1e-50), f32::from_bits(1));
+        assert_eq!(narrow::down32(1e-50), 0.0);
+        assert_eq!(narrow::down32(-1e-50), -f32::from_bits(1));
     }
 
     #[test]

@@ -21,12 +21,26 @@
 use super::Cells;
 use rayon::prelude::*;
 
+/// The next f32 above `a` (`f32::next_up`, which is newer than the crate's MSRV).
+#[inline]
+fn next_up(a: f32) -> f32 {
+    if a.is_nan() || a == f32::INFINITY {
+        a
+    } else if a == 0.0 {
+        f32::from_bits(1)
+    } else if a > 0.0 {
+        f32::from_bits(a.to_bits() + 1)
+    } else {
+        f32::from_bits(a.to_bits() - 1)
+    }
+}
+
 /// `x` rounded up to f32 (never below `x`).
 #[inline]
 pub(crate) fn up32(x: f64) -> f32 {
     let a = x as f32;
     if (a as f64) < x {
-        a.next_up()
+        next_up(a)
     } else {
         a
     }
@@ -37,7 +51,7 @@ pub(crate) fn up32(x: f64) -> f32 {
 pub(crate) fn down32(x: f64) -> f32 {
     let a = x as f32;
     if (a as f64) > x {
-        a.next_down()
+        -next_up(-a)
     } else {
         a
     }
