@@ -159,8 +159,9 @@ pub fn cl_grid(hg: &HeightGrid, tool: &ToolShape, cover: Cover) -> ClGrid {
 /// The 1-D row kernel.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Kernel {
-    /// [`Kernel::Scan32`] when the row window is narrower than [`SCAN32_UNTIL`] cells, else
-    /// f64 with the deque on rows at least [`DEQUE_FROM`] wide and the scan on the others.
+    /// [`Kernel::Scan32`] when the widest row window has [`SCAN32_FROM`] up to [`SCAN32_UNTIL`]
+    /// cells, else f64 with the deque on rows at least [`DEQUE_FROM`] wide and the scan on the
+    /// others (exact: narrow windows cost less than the f32 conversion).
     Auto,
     /// Monotone deque with bisection in f64: O(log w) per sample. Exact.
     Deque,
@@ -175,7 +176,10 @@ pub enum Kernel {
 /// costs ~40 ns per sample, the scan ~0.25 ns per window term).
 pub const DEQUE_FROM: usize = 160;
 
-/// Window width up to which [`Kernel::Auto`] uses the f32 scan (~0.1 ns per term unpruned).
+/// Window widths for which [`Kernel::Auto`] uses the f32 scan (measured on 1024² grids: a
+/// 16-cell window is faster in f64, which skips the conversions; a 61-cell one takes 0.13 s
+/// in f32 against 0.22 s in f64; the f32 scan costs ~0.1 ns per term unpruned).
+pub const SCAN32_FROM: usize = 32;
 pub const SCAN32_UNTIL: usize = 512;
 
 pub fn cl_grid_from_cells(
@@ -240,7 +244,7 @@ pub fn cl_grid_with(
         .unwrap_or(0);
     let narrow = match kernel {
         Kernel::Scan32 => true,
-        Kernel::Auto => widest < SCAN32_UNTIL,
+        Kernel::Auto => (SCAN32_FROM..SCAN32_UNTIL).contains(&widest),
         Kernel::Deque | Kernel::Scan => false,
     };
     let z = match narrow.then(|| narrow::Narrow::new(cells)).flatten() {
@@ -522,8 +526,8 @@ mod tests {
     }
 
     /// The f64 scan must equal the reference bit for bit (same terms, exact max, pruning only
-    /// skips); the deque up to its argmax search; the f32 scan (and `Auto`, which picks it
-    /// here) never below, and at most the stated margin above.
+    /// skips); the deque up to its argmax search; the f32 scan (and `Auto`, which may pick
+    /// it) never below, and at most the stated margin above.
     fn assert_within(kernel: Kernel, got: f64, want: f64, lift: f64, at: (usize, usize)) {
         match kernel {
             Kernel::Scan => assert_eq!(got, want, "{kernel:?} at {at:?}"),
@@ -559,6 +563,29 @@ mod tests {
                     assert_eq!(exact.at(c, r), want);
                     assert_within(Kernel::Scan32, cl.at(c, r), want, lift, (c, r));
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn auto_takes_f32_on_wide_windows() {
+        // R = 17 px: a 35-cell window, in the f32 range of `Auto`.
+        let hg = random_grid(43, 45, 33, 0.7);
+        let tool = ToolShape::Ball { d: 8.5 };
+        let cover = Cover {
+            ax: 0,
+            ay: 1,
+            slack: 0.0,
+        };
+        let cells = Cells::new(&hg, pad_for(&tool, hg.spacing, cover));
+        let lift = lift32(&cells, &tool, cover).unwrap();
+        let auto = cl_grid_with(&hg, &cells, &tool, cover, Kernel::Auto);
+        let f32s = cl_grid_with(&hg, &cells, &tool, cover, Kernel::Scan32);
+        assert_eq!(auto.z, f32s.z);
+        for r in 0..hg.height {
+            for c in 0..hg.width {
+                let want = reference_cl_cells(&cells, &tool, cover, c, r);
+                assert_within(Kernel::Auto, auto.at(c, r), want, lift, (c, r));
             }
         }
     }
@@ -700,7 +727,7 @@ mod tests {
         ] {
             let cells = Cells::new(&hg, pad_for(&tool, hg.spacing, cover));
             let lift = lift32(&cells, &tool, cover).unwrap();
-            for kernel in [Kernel::Auto, Kernel::Scan] {
+            for kernel in [Kernel::Auto, Kernel::Scan, Kernel::Scan32] {
                 let cl = cl_grid_with(&hg, &cells, &tool, cover, kernel);
                 for r in 0..hg.height {
                     for c in 0..hg.width {
