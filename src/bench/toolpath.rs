@@ -174,7 +174,7 @@ fn margin_note(r: &crate::toolpath::BenchReport) -> String {
             "; f32 kernel: {lo:.1e}..{hi:.1e} mm over the f64 result (bound 0..{:.1e})",
             2.0 * m
         ),
-        _ => String::new(),
+        _ => "; exact f64 kernel".into(),
     }
 }
 

@@ -1,7 +1,7 @@
 //! The CL-surface benchmark the lead's `isomill bench toolpath` calls (measured, never
 //! asserted).
 
-use super::cls::{cl_grid_with, lift32, pad_for, Cells, Cover, Kernel};
+use super::cls::{cl_grid_with, lift32, pad_for, uses_f32, Cells, Cover, Kernel};
 use super::placement::HeightGrid;
 use super::tight::tight_cl;
 use serde::Serialize;
@@ -28,7 +28,7 @@ pub struct BenchReport {
     pub excess_min: f64,
     /// [`Kernel::Scan32`]'s stated margin `M` (values at most `2·M` above the exact f64 cell-max
     /// result, never below), mm, and the largest difference measured against that f64 result
-    /// (the f64 scan, run after the timing). `None` for the f64 kernels.
+    /// (the f64 scan, run after the timing). `None` where the kernel ran in f64 (exact).
     pub margin_mm: Option<f64>,
     pub over_f64_max: Option<f64>,
     pub over_f64_min: Option<f64>,
@@ -87,10 +87,9 @@ pub fn bench_cl_surface(
     let cl = cl_grid_with(&hg, &cells, tool, cover, kernel);
     let seconds = t0.elapsed().as_secs_f64();
     let cpu_seconds = c0.zip(cpu_time()).map(|(a, b)| b - a);
-    let narrow = match kernel {
-        Kernel::Scan32 | Kernel::Auto => lift32(&cells, tool, cover),
-        Kernel::Deque | Kernel::Scan => None,
-    };
+    let narrow = uses_f32(tool, pixel_mm, cover, kernel)
+        .then(|| lift32(&cells, tool, cover))
+        .flatten();
     let (over_f64_max, over_f64_min) = match narrow {
         Some(_) => {
             let exact = cl_grid_with(&hg, &cells, tool, cover, Kernel::Scan);

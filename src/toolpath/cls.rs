@@ -228,6 +228,21 @@ pub fn lift32(cells: &Cells, tool: &ToolShape, cover: Cover) -> Option<f64> {
     narrow::Narrow::new(cells).map(|n| n.margin(s_max))
 }
 
+fn takes_f32(ses: &[Option<(Vec<f64>, isize)>], kernel: Kernel) -> bool {
+    let widest = ses.iter().flatten().map(|(se, _)| se.len()).max();
+    match kernel {
+        Kernel::Scan32 => true,
+        Kernel::Auto => (SCAN32_FROM..SCAN32_UNTIL).contains(&widest.unwrap_or(0)),
+        Kernel::Deque | Kernel::Scan => false,
+    }
+}
+
+/// Whether `kernel` runs in f32 for this tool and spacing (then, with finite heights, the
+/// values carry the [`lift32`] margin), or in exact f64.
+pub fn uses_f32(tool: &ToolShape, spacing: f64, cover: Cover, kernel: Kernel) -> bool {
+    takes_f32(&row_penalties(tool, spacing, cover), kernel)
+}
+
 pub fn cl_grid_with(
     hg: &HeightGrid,
     cells: &Cells,
@@ -236,17 +251,7 @@ pub fn cl_grid_with(
     kernel: Kernel,
 ) -> ClGrid {
     let ses = row_penalties(tool, hg.spacing, cover);
-    let widest = ses
-        .iter()
-        .flatten()
-        .map(|(se, _)| se.len())
-        .max()
-        .unwrap_or(0);
-    let narrow = match kernel {
-        Kernel::Scan32 => true,
-        Kernel::Auto => (SCAN32_FROM..SCAN32_UNTIL).contains(&widest),
-        Kernel::Deque | Kernel::Scan => false,
-    };
+    let narrow = takes_f32(&ses, kernel);
     let z = match narrow.then(|| narrow::Narrow::new(cells)).flatten() {
         Some(n) => {
             let lift0 = n.lift0(max_penalty(&ses));
@@ -579,6 +584,8 @@ mod tests {
         };
         let cells = Cells::new(&hg, pad_for(&tool, hg.spacing, cover));
         let lift = lift32(&cells, &tool, cover).unwrap();
+        assert!(uses_f32(&tool, hg.spacing, cover, Kernel::Auto));
+        assert!(!uses_f32(&TOOLS[0], hg.spacing, cover, Kernel::Auto));
         let auto = cl_grid_with(&hg, &cells, &tool, cover, Kernel::Auto);
         let f32s = cl_grid_with(&hg, &cells, &tool, cover, Kernel::Scan32);
         assert_eq!(auto.z, f32s.z);
