@@ -436,6 +436,30 @@ pub fn run(args: ToolpathArgs) -> anyhow::Result<()> {
         },
         s.budget.tolerance
     );
+    let b = &s.budget;
+    if b.exact {
+        println!(
+            "budget: scallop {:.4} + simplification {:.4} + CL {:.4} + rounding {:.4} mm; \
+             {} exact CL samples, largest move lift {:.4} mm{}",
+            b.scallop_target,
+            b.simplify,
+            b.cl_eps,
+            b.quantum,
+            b.cl_samples,
+            b.cl_max_lift,
+            if b.cl_max_forced_lift > 0.0 {
+                format!(" (beyond the CL share: {:.4} mm)", b.cl_max_forced_lift)
+            } else {
+                String::new()
+            }
+        );
+    } else {
+        println!(
+            "budget: scallop {:.4} + simplification {:.4} + rounding {:.4} mm; grid CL \
+             (refine {}), extra material up to {:.4} mm",
+            b.scallop_target, b.simplify, b.quantum, b.refine, b.cl_cell_excess_bound
+        );
+    }
     Ok(())
 }
 

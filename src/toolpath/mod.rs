@@ -23,8 +23,9 @@
 //!   by it ([`raster::ExactSampler`]). So a sample lies at most `¾·cl_eps` above the exact CL
 //!   (`cl_max_forced_lift` reports any larger lift left at the split limit). With `exact` off
 //!   the finishing CL is the cover grid described next, as roughing and links always use.
-//! - **Cover grid** ([`cls`]): exact for cell-max prisms, conservative against the bilinear
-//!   surface. Extra material (never a gouge) comes from: the cell-max bound (≤ the corner
+//! - **Cover grid** ([`cls`]): the cell-max prism bound (exact in f64; the f32 kernel for wide
+//!   tools lies at most 2·`cls::lift32`, about 10⁻⁶ mm, above it, never below), conservative
+//!   against the bilinear surface. Extra material (never a gouge) comes from: the cell-max bound (≤ the corner
 //!   spread of the cells under the tool, ≈ slope·√2·pixel, reported as
 //!   `cl_cell_excess_bound`); each sample covering ± one node along its raster line (≈ CL
 //!   slope along the line · pixel); the rounding slack √2·quantum/2. `refine` divides the
