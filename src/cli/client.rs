@@ -214,47 +214,175 @@ fn print_human(req: &Request, reply: &Value) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Which job `watch` follows: the one running when it subscribes, else the next one the
+/// daemon reports. Events about other jobs are not its business.
+#[derive(Debug, Default)]
+pub struct Follow {
+    job: Option<u64>,
+}
+
+impl Follow {
+    /// The record in `ev` when it is about the followed job (choosing it if none is yet).
+    pub fn update<'a>(&mut self, ev: &'a Event) -> Option<&'a JobRecord> {
+        let Event::Job { job } = ev else { return None };
+        match self.job {
+            None if !job.stage.is_terminal() => {
+                self.job = Some(job.id);
+                Some(job)
+            }
+            Some(id) if id == job.id => Some(job),
+            _ => None,
+        }
+    }
+
+    pub fn job(&self) -> Option<u64> {
+        self.job
+    }
+}
+
+/// How a followed job ended: `Ok` when done, the daemon's reason otherwise.
+fn outcome(j: &JobRecord) -> anyhow::Result<()> {
+    if j.stage == Stage::Done {
+        return Ok(());
+    }
+    let line = j
+        .error_line
+        .map(|l| format!(" (line {l})"))
+        .unwrap_or_default();
+    bail!(
+        "job {} {}: {}{line}",
+        j.id,
+        j.stage,
+        j.reason.as_deref().unwrap_or("no reason given")
+    )
+}
+
+/// Plain progress for a pipe or a log: a line per stage and per tenth of the program.
+struct Lines {
+    last: Option<(u64, Stage, u64)>,
+}
+
+impl Lines {
+    fn show(&mut self, j: &JobRecord) {
+        let total = j.total_lines.unwrap_or(0);
+        let tenth = (j.acked_line * 10).checked_div(total).unwrap_or(0);
+        let key = (j.id, j.stage, tenth);
+        if self.last != Some(key) {
+            self.last = Some(key);
+            println!("{}", job_line(j));
+        }
+    }
+}
+
+/// Follows one job (see [`Follow`]) until it ends: a progress bar on a terminal, plain lines
+/// otherwise, one JSON event per line with `--json`. Fails when the job does not end `done`.
 fn watch(conn: &Conn) -> anyhow::Result<()> {
+    use std::io::{IsTerminal as _, Write as _};
     let mut client = connect(conn)?;
     client.request(&Request::Subscribe)?;
+    let tty = std::io::stdout().is_terminal() && !conn.json;
     let bar = indicatif::ProgressBar::new(0);
     if let Ok(style) = indicatif::ProgressStyle::with_template(
         "{prefix} {bar:40} {pos}/{len} lines  {msg}  {elapsed} elapsed, ~{eta} left",
     ) {
         bar.set_style(style);
     }
-    if conn.json {
+    if tty {
+        bar.enable_steady_tick(Duration::from_millis(500));
+    } else {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
-    bar.enable_steady_tick(Duration::from_millis(500));
-    let mut current: Option<u64> = None;
+    let mut follow = Follow::default();
+    let mut lines = Lines { last: None };
+    let mut first = true;
     while let Some(ev) = client.next_event()? {
         if conn.json {
-            println!("{}", serde_json::to_string(&ev)?);
-            continue;
+            let mut out = std::io::stdout().lock();
+            writeln!(out, "{}", serde_json::to_string(&ev)?)?;
+            // A reader of the pipe sees each event as it comes.
+            out.flush()?;
         }
-        match ev {
-            Event::Job { job } => {
-                if current != Some(job.id) {
-                    current = Some(job.id);
-                    bar.reset();
-                    bar.set_prefix(format!("job {}", job.id));
+        let was_first = std::mem::replace(&mut first, false);
+        let Some(job) = follow.update(&ev) else {
+            match &ev {
+                Event::Mill { mill } if tty => bar.set_message(format!("mill {}", mill.state)),
+                Event::Mill { mill } if was_first && !conn.json => {
+                    println!("no job running (mill {}); waiting for the next one", mill.state)
                 }
-                bar.set_length(job.total_lines.unwrap_or(0));
-                bar.set_position(job.acked_line);
-                bar.set_message(job.stage.to_string());
-                if job.stage.is_terminal() {
-                    let how = match job.stage {
-                        Stage::Done => "done".to_string(),
-                        s => format!("{s}: {}", job.reason.clone().unwrap_or_default()),
-                    };
-                    bar.println(format!("job {} {how}", job.id));
+                Event::Lagged { missed } if !conn.json => {
+                    bar.suspend(|| println!("({missed} events missed)"))
                 }
+                _ => {}
             }
-            Event::Mill { mill } => bar.set_message(format!("mill {}", mill.state)),
-            Event::Lagged { missed } => bar.println(format!("({missed} events missed)")),
+            continue;
+        };
+        if tty {
+            bar.set_prefix(format!("job {}", job.id));
+            bar.set_length(job.total_lines.unwrap_or(0));
+            bar.set_position(job.acked_line);
+            bar.set_message(job.stage.to_string());
+        } else if !conn.json {
+            lines.show(job);
+        }
+        if job.stage.is_terminal() {
+            bar.finish_and_clear();
+            if tty {
+                println!("{}", job_line(job));
+            }
+            return outcome(job);
         }
     }
     bar.finish_and_clear();
-    Ok(())
+    match follow.job() {
+        Some(id) => bail!("the daemon closed the connection before job {id} ended"),
+        None => bail!("the daemon closed the connection"),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::daemon::job::JobSource;
+    use crate::daemon::link::MillStatus;
+
+    fn ev(id: u64, stage: Stage) -> Event {
+        let mut job = JobRecord::new(
+            id,
+            format!("j{id}"),
+            JobSource::Gcode {
+                path: "/in/a.nc".into(),
+            },
+            0,
+        );
+        job.stage = stage;
+        Event::Job { job }
+    }
+
+    #[test]
+    fn follows_the_first_live_job_only() {
+        let mut f = Follow::default();
+        let mill = Event::Mill {
+            mill: MillStatus::disconnected(None),
+        };
+        assert!(f.update(&mill).is_none());
+        // A job that already ended is history, not the one to wait for.
+        assert!(f.update(&ev(1, Stage::Done)).is_none());
+        assert_eq!(f.update(&ev(2, Stage::Streaming)).map(|j| j.id), Some(2));
+        assert!(f.update(&ev(3, Stage::Queued)).is_none());
+        assert_eq!(f.update(&ev(2, Stage::Failed)).map(|j| j.id), Some(2));
+        assert_eq!(f.job(), Some(2));
+    }
+
+    #[test]
+    fn outcome_is_ok_only_when_done() {
+        let Event::Job { mut job } = ev(4, Stage::Done) else {
+            unreachable!()
+        };
+        assert!(outcome(&job).is_ok());
+        job.stage = Stage::Failed;
+        job.reason = Some("error:22".into());
+        job.error_line = Some(17);
+        let e = outcome(&job).unwrap_err().to_string();
+        assert_eq!(e, "job 4 failed: error:22 (line 17)");
+    }
 }

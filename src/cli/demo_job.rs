@@ -1,5 +1,5 @@
-//! The demo's milling stages: toolpath, simulated cut over the sim's pseudo-terminal (fast
-//! clock, streamed by the protocol's streamer), verification against the depth-map.
+//! The demo's milling stages: toolpath, simulated cut (a job of the daemon, which streams it
+//! to the sim's pseudo-terminal at a fast clock), verification against the depth-map.
 //!
 //! The job is a region of interest on the top of the vault, beside the sagittal crest, behind
 //! the coronal groove and clear of the defect (world x 20…40, y 12…32 mm; slopes 20°–40°),
@@ -7,15 +7,23 @@
 //! simulated mill. A 3 mm ball with a 0.02 mm scallop target (tolerance 0.04 mm); the CL
 //! node grid is refined 6× so the CL surface's extra material on these slopes stays below
 //! the scallop (see `tests/it/e2e.rs`).
+//!
+//! The program is planned in GRBL's machine space, where the daemon checks it: a mill homed
+//! at the positive end of every axis, work origin at machine zero, so the stock sits at
+//! negative X, Y and Z with its top `MACHINE.safe_z_mm` below Z 0 (the daemon's convention for
+//! its own render jobs, `daemon::planning::stock_box`).
 
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use anyhow::{bail, Context as _};
 
 use super::demo::{demo_settings, Demo};
 use super::toolpath::hms;
-use crate::cutcheck::stream::stream_port;
 use crate::cutcheck::CutTarget;
+use crate::daemon::config::MachineSettings;
+use crate::daemon::job::PlacementSpec;
+use crate::daemon::planning::stock_box;
+use crate::daemon::runner::envelope;
 use crate::depthmap::DepthMap;
 use crate::render::render;
 use crate::toolpath::{plan, Program, Stock, Tool, ToolShape, ToolpathSettings};
@@ -26,6 +34,13 @@ pub const ROI_Y: (f64, f64) = (12.0, 32.0);
 pub const ROI_PIXEL_MM: f64 = 0.2;
 /// The simulated mill's height-field cell, mm.
 pub const CELL_MM: f64 = 0.05;
+
+/// The simulated mill's travel (`$130…$132`, the sim's defaults) and the rapid clearance
+/// above the stock.
+pub const MACHINE: MachineSettings = MachineSettings {
+    travel_mm: [200.0, 200.0, 200.0],
+    safe_z_mm: 5.0,
+};
 
 /// What the toolpath stage hands on.
 pub struct Job {
@@ -57,6 +72,22 @@ pub fn job_settings(dm: &DepthMap) -> anyhow::Result<ToolpathSettings> {
     Ok(s)
 }
 
+/// Moves the job's stock (and with it the part) into machine space, keeping its size, and
+/// bounds the planner by the machine's travel as the daemon will.
+pub fn to_machine(s: &mut ToolpathSettings, m: &MachineSettings) -> anyhow::Result<()> {
+    let st = &s.stock;
+    let size = [0, 1, 2].map(|a| st.max[a] - st.min[a]);
+    let placed = PlacementSpec {
+        stock_mm: size,
+        margin_mm: 0.0,
+        scale: 1.0,
+    };
+    s.stock = stock_box(&placed, m)?;
+    s.safe_z = Some(s.stock.top() + m.safe_z_mm);
+    s.machine.envelope = envelope(m);
+    Ok(())
+}
+
 pub fn stage_toolpath(demo: &mut Demo) -> anyhow::Result<()> {
     let p = demo.phantom()?;
     let half = |a: (f64, f64)| a.0.abs().max(a.1.abs());
@@ -67,7 +98,8 @@ pub fn stage_toolpath(demo: &mut Demo) -> anyhow::Result<()> {
     let (full, stats) = render(&p.volume, &rs, None).context("rendering the job's region")?;
     let dm = crate::bench::toolpath::crop(&full, ROI_X, ROI_Y)
         .context("the job's window is outside the render")?;
-    let s = job_settings(&dm)?;
+    let mut s = job_settings(&dm)?;
+    to_machine(&mut s, &MACHINE)?;
     let t0 = Instant::now();
     let program = plan(&dm, &s).context("planning the job")?;
     let path = demo.out.join("job.nc");
@@ -128,13 +160,20 @@ pub fn stage_cut(demo: &mut Demo) -> anyhow::Result<()> {
         .context("streaming job.nc to the in-memory mill")?;
     let run_seconds = mem.sim_seconds.unwrap_or(f64::NAN);
     let (sim, pts) = isomill_sim::Sim::spawn(cfg).context("starting the simulated mill")?;
-    let text = &job.program.files[0].text;
-    let run = stream_port(sim.link(), text, Duration::from_secs(600)).with_context(|| {
-        format!(
-            "streaming job.nc to the simulated mill on {}",
-            pts.display()
-        )
-    })?;
+    let travel = sim.with_machine(|m| [0, 1, 2].map(|a| m.settings().max_travel(a)));
+    if travel != MACHINE.travel_mm {
+        bail!(
+            "the simulated mill's travel is {travel:?} mm, the demo plans for {:?}",
+            MACHINE.travel_mm
+        );
+    }
+    let run = super::demo_daemon::run_gcode_job(
+        &demo.out.join("job.nc"),
+        sim.link(),
+        &MACHINE,
+        &demo.out.join("daemon"),
+    )
+    .with_context(|| format!("the daemon's job on the simulated mill at {}", pts.display()))?;
     let sim_seconds = sim.with_machine(|m| m.now());
     let stats = sim.stats();
     let cut = sim.stock().context("the simulated mill has no stock")?;
@@ -146,16 +185,22 @@ pub fn stage_cut(demo: &mut Demo) -> anyhow::Result<()> {
             c.first_crash
         );
     }
+    let stages: Vec<String> = run.stages.iter().map(|s| s.to_string()).collect();
     demo.summary.push(format!(
-        "cut: {} ({} lines streamed over {} by character counting, fast clock: {:.1} s wall, \
-         mill clock {} (planner starved by the pty); in memory: run time {}; {:.0} mm³ removed)",
+        "cut: {} (daemon job {}: {}; {} lines acked, {} executed, streamed by its serial link \
+         over {}, fast clock: {:.1} s wall, mill clock {} (planner starved by the pty); in \
+         memory: run time {}; {:.0} mm³ removed; journal in {})",
         cut_path.display(),
-        run.lines_acked,
+        run.job.id,
+        stages.join(" → "),
+        run.job.acked_line,
+        run.job.executed_line,
         pts.display(),
         run.wall_seconds,
         hms(sim_seconds),
         hms(run_seconds),
-        stats.map_or(0.0, |c| c.removed_volume)
+        stats.map_or(0.0, |c| c.removed_volume),
+        run.data_dir.display()
     ));
     demo.cut = Some((cut, run_seconds));
     Ok(())

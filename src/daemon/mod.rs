@@ -5,12 +5,14 @@
 //! and stops the queue, and only an operator's request starts motion again.
 
 pub mod api;
+pub mod background;
 pub mod bounds;
 pub mod client;
 pub mod config;
 pub mod job;
 pub mod journal;
 pub mod link;
+pub mod lock;
 pub mod paths;
 pub mod planning;
 pub mod program;
@@ -41,6 +43,8 @@ use store::{Recovery, Store, StoreError};
 pub enum DaemonError {
     #[error(transparent)]
     Store(#[from] StoreError),
+    #[error(transparent)]
+    Lock(#[from] lock::LockError),
     #[error("{path}: {error}")]
     Io {
         path: PathBuf,
@@ -62,18 +66,25 @@ pub struct Daemon {
     wake: Notify,
     /// Set by `abort` for the job running now; the runner clears it.
     abort_requested: AtomicBool,
+    /// Held while the daemon lives: no second daemon on the same data directory.
+    _lock: lock::DataDirLock,
 }
 
 impl Daemon {
-    /// Opens the job store (recovering from a crash) around `link`.
+    /// Locks the data directory, then opens the job store (recovering from a crash) around
+    /// `link`. The lock comes first: recovery rewrites journals another daemon may be using.
     pub async fn open(
         settings: Settings,
         link: Arc<dyn MillLink>,
     ) -> Result<(Arc<Daemon>, Recovery), DaemonError> {
         let dir = settings.storage.data_dir.clone();
-        let (store, rec) = tokio::task::spawn_blocking(move || Store::open(&dir))
-            .await
-            .map_err(|e| DaemonError::Task(e.to_string()))??;
+        let (held, store, rec) = tokio::task::spawn_blocking(move || {
+            let held = lock::lock(&dir)?;
+            let (store, rec) = Store::open(&dir)?;
+            Ok::<_, DaemonError>((held, store, rec))
+        })
+        .await
+        .map_err(|e| DaemonError::Task(e.to_string()))??;
         let (events, _) = broadcast::channel(1024);
         let d = Arc::new(Daemon {
             settings: Arc::new(settings),
@@ -82,6 +93,7 @@ impl Daemon {
             events,
             wake: Notify::new(),
             abort_requested: AtomicBool::new(false),
+            _lock: held,
         });
         Ok((d, rec))
     }
