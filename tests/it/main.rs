@@ -6,6 +6,7 @@ mod common;
 mod daemon_api;
 mod daemon_cli;
 mod daemon_config;
+mod daemon_demo;
 mod daemon_jobs;
 mod daemon_journal;
 mod daemon_serial;
