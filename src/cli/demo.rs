@@ -70,6 +70,7 @@ pub const STAGES: &[Stage] = &[
     ("toolpath", super::demo_job::stage_toolpath),
     ("cut", super::demo_job::stage_cut),
     ("verify", super::demo_job::stage_verify),
+    ("charts", stage_charts),
 ];
 
 pub fn run(args: DemoArgs) -> anyhow::Result<()> {
@@ -203,6 +204,36 @@ fn write_shadings(dm: &DepthMap, dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
     Ok(out)
 }
 
+/// The speed/accuracy charts, from the benches' quick plans (seconds, not the targets'
+/// cases: `isomill bench render` and `bench toolpath` without `--quick` give those).
+fn stage_charts(demo: &mut Demo) -> anyhow::Result<()> {
+    let dir = demo.out.join("charts");
+    let mut log = Vec::new();
+    let t0 = Instant::now();
+    let (_, render_summary) =
+        crate::bench::render::run(&crate::bench::plan::Plan::quick(), &dir, &mut log)
+            .context("the quick render bench")?;
+    let toolpath_summary = crate::bench::toolpath::run(
+        &crate::bench::toolpath::ToolpathPlan::quick(),
+        &dir,
+        &mut log,
+    )
+    .context("the quick toolpath bench")?;
+    log.extend_from_slice(render_summary.as_bytes());
+    log.extend_from_slice(toolpath_summary.as_bytes());
+    let log_path = dir.join("bench.log");
+    crate::fsutil::write_atomic(&log_path, |w| std::io::Write::write_all(w, &log))
+        .with_context(|| format!("writing {}", log_path.display()))?;
+    demo.summary.push(format!(
+        "charts: {} (depth error against render time), {} (scallop target against run time \
+         and deviation), quick plans, {:.1} s; tables and log beside them",
+        dir.join("render.png").display(),
+        dir.join("toolpath.png").display(),
+        t0.elapsed().as_secs_f64()
+    ));
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -219,7 +250,8 @@ mod tests {
                 "shading",
                 "toolpath",
                 "cut",
-                "verify"
+                "verify",
+                "charts"
             ]
         );
     }
