@@ -307,7 +307,10 @@ fn watch(conn: &Conn) -> anyhow::Result<()> {
             match &ev {
                 Event::Mill { mill } if tty => bar.set_message(format!("mill {}", mill.state)),
                 Event::Mill { mill } if was_first && !conn.json => {
-                    println!("no job running (mill {}); waiting for the next one", mill.state)
+                    println!(
+                        "no job running (mill {}); waiting for the next one",
+                        mill.state
+                    )
                 }
                 Event::Lagged { missed } if !conn.json => {
                     bar.suspend(|| println!("({missed} events missed)"))

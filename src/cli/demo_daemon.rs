@@ -61,7 +61,7 @@ fn settings(
     let text = format!(
         "[serial]\nport = {}\n[machine]\ntravel_mm = [{tx}, {ty}, {tz}]\nsafe_z_mm = {}\n\
          [storage]\ndata_dir = {}\ninput_dirs = [{}]\n[api]\nsocket = {}\n\
-         [timing]\nstatus_poll_ms = 50\n",
+         [timing]\nstatus_poll_ms = 50\ndead_after_polls = 40\n",
         toml_str(port)?,
         machine.safe_z_mm,
         toml_str(data_dir)?,
@@ -84,10 +84,17 @@ pub fn run_gcode_job(
     data_dir: &Path,
 ) -> anyhow::Result<DaemonRun> {
     let nc = std::fs::canonicalize(nc).with_context(|| nc.display().to_string())?;
-    let input_dir = nc.parent().context("job.nc has no directory")?.to_path_buf();
+    let input_dir = nc
+        .parent()
+        .context("job.nc has no directory")?
+        .to_path_buf();
     if data_dir.exists() {
-        std::fs::remove_dir_all(data_dir)
-            .with_context(|| format!("emptying the demo's daemon directory {}", data_dir.display()))?;
+        std::fs::remove_dir_all(data_dir).with_context(|| {
+            format!(
+                "emptying the demo's daemon directory {}",
+                data_dir.display()
+            )
+        })?;
     }
     std::fs::create_dir_all(data_dir).with_context(|| data_dir.display().to_string())?;
     let data_dir = std::fs::canonicalize(data_dir)?;

@@ -173,7 +173,12 @@ pub fn stage_cut(demo: &mut Demo) -> anyhow::Result<()> {
         &MACHINE,
         &demo.out.join("daemon"),
     )
-    .with_context(|| format!("the daemon's job on the simulated mill at {}", pts.display()))?;
+    .with_context(|| {
+        format!(
+            "the daemon's job on the simulated mill at {}",
+            pts.display()
+        )
+    })?;
     let sim_seconds = sim.with_machine(|m| m.now());
     let stats = sim.stats();
     let cut = sim.stock().context("the simulated mill has no stock")?;

@@ -101,7 +101,10 @@ mod tests {
         }
         let msg = e.to_string();
         assert!(msg.contains(&dir.path().display().to_string()), "{msg}");
-        assert!(msg.contains(&format!("pid {}", std::process::id())), "{msg}");
+        assert!(
+            msg.contains(&format!("pid {}", std::process::id())),
+            "{msg}"
+        );
         drop(held);
         // Released with the file: the next daemon may take it, and rewrites the pid.
         let again = lock(dir.path()).unwrap();

@@ -48,7 +48,8 @@ pub fn stock_box(p: &PlacementSpec, m: &MachineSettings) -> Result<Stock, Toolpa
     let [sx, sy, sz] = p.stock_mm;
     let top = -m.safe_z_mm;
     let g = p.margin_mm;
-    Stock::new([-sx + g, -sy + g, top - sz], [-g, -g, top])
+    // `0.0 - g`, not `-g`: no margin must not print as `-0` in the program's header.
+    Stock::new([-sx + g, -sy + g, top - sz], [0.0 - g, 0.0 - g, top])
 }
 
 /// The planner's settings for a job.

@@ -14,8 +14,8 @@ use isomill::daemon::client::Client;
 use isomill::daemon::config::{self, Settings};
 use isomill::daemon::job::{PlacementSpec, Stage, ToolpathSpec};
 use isomill::daemon::journal::JobRecord;
-use isomill::daemon::link::{LinkError, MillCommand, MillLink, MillStatus, Program, StreamEvent};
 use isomill::daemon::link::NoMill;
+use isomill::daemon::link::{LinkError, MillCommand, MillLink, MillStatus, Program, StreamEvent};
 use isomill::daemon::planning::{self, PlanInput};
 use isomill::daemon::serial::SerialLink;
 use isomill::depthmap::DepthMap;
@@ -36,7 +36,7 @@ fn settings(root: &Path, port: &Path, extra: &str) -> Settings {
     let text = format!(
         "[serial]\nport = \"{}\"\n[machine]\ntravel_mm = [200, 200, 200]\nsafe_z_mm = 5\n\
          [storage]\ndata_dir = \"data\"\ninput_dirs = [\"in\"]\n[api]\nsocket = \"api.sock\"\n\
-         [timing]\nstatus_poll_ms = 20\nreconnect_min_ms = 50\nreconnect_max_ms = 200\n{extra}",
+         [timing]\nstatus_poll_ms = 50\ndead_after_polls = 40\n{extra}",
         port.display()
     );
     config::parse(&text, Path::new("isomill.toml"), root).unwrap()
@@ -75,7 +75,8 @@ fn follow(sub: &mut Client, id: u64) -> (Vec<Stage>, JobRecord) {
     }
 }
 
-const TOOLS: &str = "[tools.ball3]\nshape = \"ball:3\"\nfeed_mm_min = 800\nplunge_mm_min = 200\nrpm = 12000\n";
+const TOOLS: &str =
+    "[tools.ball3]\nshape = \"ball:3\"\nfeed_mm_min = 800\nplunge_mm_min = 200\nrpm = 12000\n";
 
 /// The top of the sphere phantom (radius 40 mm) seen down −z: 121² pixels of 0.05 mm, on a
 /// 6 × 6 × 4 mm stock, 0.25 mm stepover (a scallop within the job's budget). Slopes stay
@@ -146,9 +147,19 @@ fn render_job_through_the_daemon_cuts_its_depth_map() {
     sim.stop().unwrap();
 
     let job_dir = root.join(format!("data/jobs/{id:06}"));
-    for f in ["depth.exr", "shaded.png", "job.nc", "report.json", "JOB.toml"] {
+    for f in [
+        "depth.exr",
+        "shaded.png",
+        "job.nc",
+        "report.json",
+        "JOB.toml",
+    ] {
         let p = job_dir.join(f);
-        assert!(p.metadata().map(|m| m.len() > 0).unwrap_or(false), "{}", p.display());
+        assert!(
+            p.metadata().map(|m| m.len() > 0).unwrap_or(false),
+            "{}",
+            p.display()
+        );
     }
     // The target is the job's own depth-map, placed as the daemon's planner placed it.
     let map = DepthMap::read_exr(&job_dir.join("depth.exr")).unwrap();
@@ -182,7 +193,11 @@ fn render_job_through_the_daemon_cuts_its_depth_map() {
     );
     assert!(check.all.cells_compared > 10_000, "{:?}", check.all);
     assert!(check.all.max_gouge <= CELL, "{:?}", check.all);
-    assert!(check.reachable_fraction > 0.5, "{}", check.reachable_fraction);
+    assert!(
+        check.reachable_fraction > 0.5,
+        "{}",
+        check.reachable_fraction
+    );
     assert!(
         check.reachable.excess_p95 <= scallop + ts.tolerance,
         "excess p95 {} > scallop {scallop} + tolerance {}",
@@ -346,7 +361,10 @@ fn watch_json_prints_one_event_per_line() {
     let Some(Event::Job { job }) = events.last() else {
         panic!("{lines:?}")
     };
-    assert_eq!((job.id, job.stage, job.executed_line), (id, Stage::Done, 40));
+    assert_eq!(
+        (job.id, job.stage, job.executed_line),
+        (id, Stage::Done, 40)
+    );
     let progress = events
         .iter()
         .filter(|e| matches!(e, Event::Job { job } if job.stage == Stage::Streaming))
@@ -393,7 +411,10 @@ fn a_second_daemon_on_the_same_data_dir_is_refused() {
     let data = root.join("data");
     assert!(e.contains(&data.display().to_string()), "{e}");
     assert!(e.contains(&format!("pid {}", std::process::id())), "{e}");
-    assert!(!other.api.socket.exists(), "the refused daemon bound its socket");
+    assert!(
+        !other.api.socket.exists(),
+        "the refused daemon bound its socket"
+    );
     // The first one still serves, and once it is gone the directory is free again.
     let mut c = Client::unix(&first.socket).unwrap();
     c.request(&Request::Status).unwrap();
