@@ -11,6 +11,7 @@
 
 use std::io::{IsTerminal as _, Write as _};
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -98,8 +99,14 @@ pub fn run_gcode_job(
     }
     std::fs::create_dir_all(data_dir).with_context(|| data_dir.display().to_string())?;
     let data_dir = std::fs::canonicalize(data_dir)?;
-    // A socket path must fit in 108 bytes: keep it short, out of the output directory.
-    let socket = std::env::temp_dir().join(format!("isomill-demo-{}.sock", std::process::id()));
+    // A socket path must fit in 108 bytes: keep it short, out of the output directory; one
+    // per call, so that daemons in one process never meet.
+    static RUNS: AtomicU64 = AtomicU64::new(0);
+    let socket = std::env::temp_dir().join(format!(
+        "isomill-demo-{}-{}.sock",
+        std::process::id(),
+        RUNS.fetch_add(1, Ordering::Relaxed)
+    ));
     let s = settings(port, machine, &data_dir, &input_dir, &socket)?;
     let (serial, mach, timing) = (s.serial.clone(), s.machine.clone(), s.timing.clone());
     let daemon = Background::start(s, move || -> Arc<dyn MillLink> {

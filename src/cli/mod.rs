@@ -3,7 +3,7 @@
 pub mod bench;
 pub mod client;
 pub mod demo;
-mod demo_daemon;
+pub mod demo_daemon;
 mod demo_job;
 pub mod info;
 pub mod phantom;

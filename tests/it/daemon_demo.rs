@@ -424,3 +424,96 @@ fn a_second_daemon_on_the_same_data_dir_is_refused() {
         .stop()
         .unwrap();
 }
+
+fn demo_sim(dir: &Path, faults: &str) -> isomill_sim::SimHandle {
+    let mut cfg = SimConfig::new(dir.join("mill"));
+    cfg.time_scale = 0.0;
+    cfg.machine.stock = Some("-30,-30,-15:0,0,-5".parse::<StockBox>().unwrap());
+    cfg.machine.cell = 0.25;
+    cfg.machine.tool = "ball:3".parse().unwrap();
+    cfg.machine.faults = faults.parse().unwrap();
+    let _g = PTY.lock().unwrap_or_else(|e| e.into_inner());
+    Sim::spawn(cfg).unwrap().0
+}
+
+/// A 60-line cut in machine space, as the demo plans it.
+fn demo_program(dir: &Path) -> PathBuf {
+    let mut s = String::from("G21 G90 G94\nG0 Z0\nG0 X-25 Y-25\nS10000 M3\nG1 Z-6 F600\n");
+    for i in 0..55 {
+        let (x, y) = (-25.0 + 0.4 * i as f64, -25.0 + 0.2 * i as f64);
+        s.push_str(&format!("G1 X{x:.3} Y{y:.3} Z-6.5 F1500\n"));
+    }
+    let nc = dir.join("job.nc");
+    std::fs::write(&nc, s).unwrap();
+    nc
+}
+
+const DEMO_MACHINE: config::MachineSettings = config::MachineSettings {
+    travel_mm: [200.0, 200.0, 200.0],
+    safe_z_mm: 5.0,
+};
+
+#[test]
+fn the_demos_daemon_job_streams_the_whole_program() {
+    let dir = tempfile::tempdir().unwrap();
+    let sim = demo_sim(dir.path(), "");
+    let fresh = sim.stock().unwrap();
+    let nc = demo_program(dir.path());
+    let run = isomill::cli::demo_daemon::run_gcode_job(
+        &nc,
+        sim.link(),
+        &DEMO_MACHINE,
+        &dir.path().join("d"),
+    )
+    .unwrap();
+    use Stage::*;
+    assert_eq!(run.stages, [Queued, Checking, Streaming, Done]);
+    assert_eq!(run.job.executed_line, 60);
+    assert!(run.data_dir.join("jobs/000001/journal.jsonl").exists());
+    assert_ne!(
+        sim.stock().unwrap().heights,
+        fresh.heights,
+        "nothing was cut"
+    );
+    sim.stop().unwrap();
+}
+
+#[test]
+fn the_demo_fails_with_the_daemons_reason() {
+    let dir = tempfile::tempdir().unwrap();
+    let sim = demo_sim(dir.path(), "error@40=20");
+    let nc = demo_program(dir.path());
+    let e = isomill::cli::demo_daemon::run_gcode_job(
+        &nc,
+        sim.link(),
+        &DEMO_MACHINE,
+        &dir.path().join("d"),
+    )
+    .err()
+    .expect("a job the mill refused succeeded");
+    let msg = format!("{e:#}");
+    assert!(
+        msg.contains("job 1 failed at line") && msg.contains("error:20"),
+        "{msg}"
+    );
+    sim.stop().unwrap();
+    // Outside the travel: refused by the daemon's check before any motion.
+    let sim = demo_sim(dir.path(), "");
+    let bad = dir.path().join("bad.nc");
+    std::fs::write(&bad, "G21 G90\nG0 Z0\nG0 X5 Y-5\n").unwrap();
+    let e = isomill::cli::demo_daemon::run_gcode_job(
+        &bad,
+        sim.link(),
+        &DEMO_MACHINE,
+        &dir.path().join("d"),
+    )
+    .err()
+    .expect("a program outside the travel was streamed");
+    let msg = format!("{e:#}");
+    assert!(
+        msg.contains("line 3") && msg.contains("machine travel"),
+        "{msg}"
+    );
+    assert_eq!(sim.with_machine(|m| m.position()), [0.0; 3]);
+    sim.stop().unwrap();
+}
