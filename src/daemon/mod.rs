@@ -66,6 +66,9 @@ pub struct Daemon {
     wake: Notify,
     /// Set by `abort` for the job running now; the runner clears it.
     abort_requested: AtomicBool,
+    /// An operator's hold through the API is in force (cleared by resume and by a new stream):
+    /// the runner's watchdog lets such a hold last, not one the daemon did not ask for.
+    operator_hold: AtomicBool,
     /// Held while the daemon lives: no second daemon on the same data directory.
     _lock: lock::DataDirLock,
 }
@@ -93,6 +96,7 @@ impl Daemon {
             events,
             wake: Notify::new(),
             abort_requested: AtomicBool::new(false),
+            operator_hold: AtomicBool::new(false),
             _lock: held,
         });
         Ok((d, rec))
@@ -135,6 +139,14 @@ impl Daemon {
 
     pub(crate) fn take_abort(&self) -> bool {
         self.abort_requested.swap(false, Ordering::SeqCst)
+    }
+
+    pub(crate) fn operator_hold(&self) -> bool {
+        self.operator_hold.load(Ordering::SeqCst)
+    }
+
+    pub(crate) fn clear_operator_hold(&self) {
+        self.operator_hold.store(false, Ordering::SeqCst);
     }
 
     pub(crate) fn abort_pending(&self) -> bool {
@@ -243,8 +255,20 @@ impl Daemon {
                     .map_err(s)?;
                 Ok(json!({ "jobs": jobs }))
             }
-            Request::Hold => self.mill(MillCommand::Hold),
-            Request::Resume => self.mill(MillCommand::Resume),
+            Request::Hold => {
+                let r = self.mill(MillCommand::Hold);
+                if r.is_ok() {
+                    self.operator_hold.store(true, Ordering::SeqCst);
+                }
+                r
+            }
+            Request::Resume => {
+                let r = self.mill(MillCommand::Resume);
+                if r.is_ok() {
+                    self.operator_hold.store(false, Ordering::SeqCst);
+                }
+                r
+            }
             Request::Unlock => {
                 let active = self
                     .with_store(|st| Ok(st.active().map(|j| j.id)))

@@ -252,10 +252,19 @@ fn write_outputs(map: &DepthMap, dir: &Path) -> Result<(), String> {
 /// line; the link reports executed lines separately and both are kept.
 async fn stream_stage(d: &Arc<Daemon>, id: u64, program: super::link::Program) -> Result<(), Stop> {
     let (tx, mut rx) = mpsc::channel(256);
+    // GRBL answers nothing and moves nothing during a dwell, so the watchdog allows the
+    // program's longest one on top.
+    let watchdog = d.settings.timing.watchdog + longest_dwell(&program);
     d.link
         .start_stream(id, program, tx)
         .map_err(|e| Stop::failed(e.to_string()))?;
-    let watchdog = d.settings.timing.watchdog;
+    d.clear_operator_hold();
+    // Progress is a new acknowledgement or executed line, a change of state, or motion. Status
+    // reports alone are not progress: a mill that sits in a hold nobody asked for (its own
+    // hold input, or a byte of line noise read as `!`) keeps reporting, and must not keep
+    // the job waiting for ever.
+    let mut last = None;
+    let mut since = tokio::time::Instant::now();
     loop {
         let ev = match tokio::time::timeout(watchdog, rx.recv()).await {
             Ok(Some(ev)) => ev,
@@ -263,11 +272,38 @@ async fn stream_stage(d: &Arc<Daemon>, id: u64, program: super::link::Program) -
             Err(_) => {
                 let _ = d.link.command(MillCommand::Hold);
                 return Err(Stop::failed(format!(
-                    "watchdog: no progress for {} ms; feed hold sent",
+                    "watchdog: no report from the mill for {} ms; feed hold sent",
                     watchdog.as_millis()
                 )));
             }
         };
+        if let StreamEvent::Progress { acked, executed } = ev {
+            let st = d.link.status().borrow().clone();
+            let key = (
+                acked,
+                executed,
+                st.state.clone(),
+                st.mpos.map(|p| p.map(f64::to_bits)),
+            );
+            if last.as_ref() != Some(&key) || d.operator_hold() {
+                last = Some(key);
+                since = tokio::time::Instant::now();
+            } else if since.elapsed() >= watchdog {
+                let _ = d.link.command(MillCommand::Hold);
+                return Err(Stop {
+                    stage: Stage::Failed,
+                    reason: format!(
+                        "watchdog: no progress for {} ms (mill {}, line {} acknowledged, {} \
+                         executed); feed hold sent",
+                        watchdog.as_millis(),
+                        st.state,
+                        acked,
+                        executed
+                    ),
+                    line: None,
+                });
+            }
+        }
         match ev {
             StreamEvent::Progress { acked, executed } => {
                 let rec = d
@@ -298,6 +334,20 @@ async fn stream_stage(d: &Arc<Daemon>, id: u64, program: super::link::Program) -
             }
         }
     }
+}
+
+/// The longest `G4 P…` dwell of a program (lines that do not parse are the mill's to refuse).
+fn longest_dwell(program: &super::link::Program) -> Duration {
+    use isomill_protocol::block::{parse_block, NonModal};
+    let secs = program
+        .lines
+        .iter()
+        .filter_map(|(_, l)| parse_block(l).ok())
+        .filter(|b| b.non_modal == Some(NonModal::Dwell))
+        .filter_map(|b| b.p)
+        .filter(|p| p.is_finite() && *p > 0.0)
+        .fold(0.0f64, f64::max);
+    Duration::from_secs_f64(secs.min(3600.0))
 }
 
 /// How long the shutdown waits for the runner to record an interruption.
