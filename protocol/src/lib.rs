@@ -13,6 +13,8 @@
 //! - [`program`] + [`streamer`]: a program stripped for sending, and a sans-IO
 //!   character-counting sender.
 //! - [`codes`]: the error and alarm tables.
+//! - [`motion`]: GRBL's planner arithmetic (junction speeds, replanning, look-ahead run
+//!   time), shared by the simulated mill and the host's run-time estimate.
 //!
 //! Inputs are `handle_*(…, now)`, outputs `poll_*()`; time is always passed in as a
 //! [`std::time::Duration`] since an arbitrary epoch chosen by the caller.
@@ -29,6 +31,7 @@ pub mod framing;
 pub mod message;
 pub mod modal;
 pub mod modal_report;
+pub mod motion;
 pub mod numfmt;
 pub mod preparse;
 pub mod program;

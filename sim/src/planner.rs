@@ -8,13 +8,12 @@
 
 use std::collections::VecDeque;
 
+pub use isomill_protocol::motion::PLANNER_BLOCKS;
+use isomill_protocol::motion::{
+    junction_speed_sqr, plan_entries, Limits, Segment, Straight, MIN_FEED_MM_MIN,
+};
+
 use crate::settings::Settings;
-
-/// Usable planner blocks (`$I` reports `[OPT:V,15,128]`).
-pub const PLANNER_BLOCKS: usize = 15;
-
-/// GRBL's minimum feed, mm/min.
-const MIN_FEED_MM_MIN: f64 = 1.0;
 
 /// What a block is for; decides its override and its status state.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -75,15 +74,13 @@ pub struct Piece {
     pub kind: MotionKind,
 }
 
-/// Scale `limit` along `unit` by the most restrictive axis (GRBL's `limit_value_by_axis_maximum`).
-fn limit_by_axes(max: [f64; 3], unit: [f64; 3]) -> f64 {
-    let mut v = f64::INFINITY;
-    for i in 0..3 {
-        if unit[i].abs() > 1e-12 {
-            v = v.min(max[i] / unit[i].abs());
-        }
+/// The planner settings of the mill.
+fn limits(settings: &Settings) -> Limits {
+    Limits {
+        max_rate: [0, 1, 2].map(|i| settings.max_rate(i)),
+        accel: [0, 1, 2].map(|i| settings.accel(i)),
+        junction_deviation: settings.junction_deviation(),
     }
-    v
 }
 
 /// The planner plus the executing (stepper) state.
@@ -183,56 +180,25 @@ impl Planner {
         settings: &Settings,
     ) {
         let start = self.end;
-        let d = [
-            target[0] - start[0],
-            target[1] - start[1],
-            target[2] - start[2],
-        ];
         // GRBL plans in whole steps: moves under one step on every axis vanish.
         let steps_any = (0..3).any(|i| {
             (target[i] * settings.steps_per_mm(i)).round()
                 != (start[i] * settings.steps_per_mm(i)).round()
         });
-        let length = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-        if !steps_any || length.is_nan() || length <= 0.0 || !length.is_finite() {
+        let limits = limits(settings);
+        let Some(m) = Straight::new(start, target, &limits).filter(|_| steps_any) else {
             self.end = target;
             return;
-        }
-        let unit = [d[0] / length, d[1] / length, d[2] / length];
-        let rates = [
-            settings.max_rate(0) / 60.0,
-            settings.max_rate(1) / 60.0,
-            settings.max_rate(2) / 60.0,
-        ];
-        let accels = [settings.accel(0), settings.accel(1), settings.accel(2)];
-        // Zero rates or accelerations are legal settings; keep the motion finite.
-        let rapid = limit_by_axes(rates, unit).max(MIN_FEED_MM_MIN / 60.0);
-        let accel = limit_by_axes(accels, unit).max(1e-3);
+        };
+        let (length, unit, rapid, accel) = (m.length, m.unit, m.rapid, m.accel);
         let programmed = match kind {
             MotionKind::Rapid => rapid,
             _ => (feed_mm_min / 60.0).min(rapid),
         };
-        // Junction speed from the deviation δ ($11): v² = a·δ·s/(1−s), s = sin(θ/2).
         let max_junction_sqr = if self.blocks.is_empty() || kind == MotionKind::Homing {
             0.0
         } else {
-            let cos = -(0..3).map(|i| self.prev_unit[i] * unit[i]).sum::<f64>();
-            if cos > 0.999_999 {
-                0.0
-            } else if cos < -0.999_999 {
-                f64::INFINITY
-            } else {
-                let mut ju = [
-                    unit[0] - self.prev_unit[0],
-                    unit[1] - self.prev_unit[1],
-                    unit[2] - self.prev_unit[2],
-                ];
-                let n = (ju[0] * ju[0] + ju[1] * ju[1] + ju[2] * ju[2]).sqrt();
-                ju.iter_mut().for_each(|c| *c /= n);
-                let ja = limit_by_axes(accels, ju);
-                let sin = (0.5 * (1.0 - cos)).sqrt();
-                (ja * settings.junction_deviation() * sin / (1.0 - sin)).max(0.0)
-            }
+            junction_speed_sqr(self.prev_unit, unit, &limits)
         };
         self.blocks.push_back(Block {
             start,
@@ -276,29 +242,19 @@ impl Planner {
         for (i, b) in self.blocks.iter_mut().enumerate() {
             b.nominal = noms[i];
         }
-        // Entry caps: junction, and neither block's nominal speed.
-        let mut cap = vec![0.0f64; n];
-        for i in 1..n {
-            let j = self.blocks[i].max_junction_sqr.sqrt();
-            cap[i] = j.min(noms[i]).min(noms[i - 1]);
-        }
-        // Backward: from a stop after the last block.
-        let mut exit = 0.0f64;
-        let mut entry = vec![0.0f64; n];
-        for i in (1..n).rev() {
-            let b = &self.blocks[i];
-            let e = cap[i].min((exit * exit + 2.0 * b.accel * b.length).sqrt());
-            entry[i] = e;
-            exit = e;
-        }
-        // Forward: from the executing block's present state.
-        let f = &self.blocks[0];
-        entry[0] = self.v;
-        let mut reach = (self.v * self.v + 2.0 * f.accel * (f.length - self.s).max(0.0)).sqrt();
-        for (e, b) in entry.iter_mut().zip(self.blocks.iter()).skip(1) {
-            *e = e.min(reach);
-            reach = (*e * *e + 2.0 * b.accel * b.length).sqrt();
-        }
+        let segments: Vec<Segment> = self
+            .blocks
+            .iter()
+            .zip(&noms)
+            .map(|(b, &nominal)| Segment {
+                length: b.length,
+                accel: b.accel,
+                nominal,
+                max_junction_sqr: b.max_junction_sqr,
+            })
+            .collect();
+        let mut entry = Vec::with_capacity(n);
+        plan_entries(&segments, self.v, self.s, &mut entry);
         if self.hold {
             for e in entry.iter_mut().skip(1) {
                 *e = 0.0;
@@ -485,11 +441,12 @@ impl Planner {
                 out.push(p);
             }
         }
-        let _ = done;
-        if self.blocks.is_empty() || (self.hold && self.v == 0.0) {
+        if (self.blocks.is_empty() && done == 0) || (self.hold && self.v == 0.0) {
             // Nothing more can happen: the whole interval passed.
             return dt0;
         }
+        // A finished block (the last one included) ends the call at its exact end time, so
+        // the caller's clock records when motion stopped and refills the planner then.
         (dt0 - dt).max(0.0)
     }
 

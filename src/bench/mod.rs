@@ -11,6 +11,7 @@ pub mod misses;
 pub mod plan;
 pub mod render;
 pub mod stepping;
+pub mod stream;
 pub mod tables;
 pub mod targets;
 pub mod toolpath;

@@ -22,6 +22,21 @@ pub enum BenchWhat {
     /// target against run time (estimated, simulated), lines and measured deviation. Writes
     /// toolpath.csv and toolpath.png.
     Toolpath(ToolpathBenchArgs),
+    /// Streaming efficiency at 115 200 baud on the paced simulator (real time): wall time
+    /// against max(link-limited, motion-limited) for a link-limited and a motion-limited
+    /// short-segment raster; the daemon's link, the streamer alone, send-response. Writes
+    /// stream.csv. About a minute.
+    Stream(StreamBenchArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct StreamBenchArgs {
+    /// Output directory (created if missing).
+    #[arg(long, default_value = "out/bench")]
+    pub out: PathBuf,
+    /// Shorter rasters (a few seconds in all).
+    #[arg(long)]
+    pub quick: bool,
 }
 
 #[derive(Debug, clap::Args)]
@@ -59,7 +74,22 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     match args.what {
         BenchWhat::Render(a) => render(a),
         BenchWhat::Toolpath(a) => toolpath(a),
+        BenchWhat::Stream(a) => stream(a),
     }
+}
+
+fn stream(args: StreamBenchArgs) -> anyhow::Result<()> {
+    use crate::bench::stream::{run, StreamPlan};
+    let plan = if args.quick {
+        StreamPlan::quick()
+    } else {
+        StreamPlan::full()
+    };
+    let (_rows, summary) = run(&plan, &args.out, &mut std::io::stderr())
+        .with_context(|| format!("bench stream into {}", args.out.display()))?;
+    print!("{summary}");
+    println!("files in {}", args.out.display());
+    Ok(())
 }
 
 fn toolpath(args: ToolpathBenchArgs) -> anyhow::Result<()> {
@@ -145,6 +175,17 @@ mod tests {
             Command::Bench(BenchArgs {
                 what: BenchWhat::Toolpath(a),
             }) => assert_eq!((a.out, a.quick), (PathBuf::from("d"), true)),
+            other => panic!("parsed as {other:?}"),
+        }
+    }
+
+    #[test]
+    fn parses_stream_bench_flags() {
+        let cli = Cli::try_parse_from(["isomill", "bench", "stream", "--quick"]).unwrap();
+        match cli.command {
+            Command::Bench(BenchArgs {
+                what: BenchWhat::Stream(a),
+            }) => assert_eq!((a.out, a.quick), (PathBuf::from("out/bench"), true)),
             other => panic!("parsed as {other:?}"),
         }
     }

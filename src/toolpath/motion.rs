@@ -1,11 +1,14 @@
 //! The machine (travel envelope, rates, accelerations) and a run-time estimate with GRBL's
 //! planner model: trapezoidal speed profiles, junction speeds from the junction deviation
-//! `v² = a·δ·sin(θ/2)/(1 − sin(θ/2))`, per-axis rate and acceleration limits.
+//! `v² = a·δ·sin(θ/2)/(1 − sin(θ/2))` (acceleration along the junction vector), per-axis
+//! rate and acceleration limits, a 15-block look-ahead.
 //!
-//! Differences from the firmware, stated: the planner here sees the whole program at once
-//! (GRBL looks ahead 15 blocks, which only matters when a block is too short to reach its
-//! speed from both ends within 15 blocks), and arcs are not used.
+//! The arithmetic is [`isomill_protocol::motion`], the same code the simulated mill's
+//! stepper runs, so the estimate is the simulator's run time when the sender never lets
+//! the planner starve. Not modelled: moves shorter than one step (GRBL drops them), arcs
+//! (not used by the planner), overrides.
 
+use isomill_protocol::motion::{trapezoid_time, Limits, Lookahead, PLANNER_BLOCKS};
 use serde::Serialize;
 
 /// Where the tool may go, in work coordinates (mm).
@@ -78,107 +81,43 @@ pub enum Step {
     Pause,
 }
 
-struct Block {
-    len: f64,
-    unit: [f64; 3],
-    /// Nominal speed and acceleration along the block, mm/s and mm/s².
-    v: f64,
-    a: f64,
-}
-
-/// Limit `limit[axis]` along `unit`: the largest value whose axis components stay in bounds.
-fn along(unit: &[f64; 3], limit: &[f64; 3]) -> f64 {
-    let mut v = f64::INFINITY;
-    for a in 0..3 {
-        if unit[a].abs() > 1e-12 {
-            v = v.min(limit[a] / unit[a].abs());
+impl Machine {
+    /// The planner's view of these limits.
+    pub fn limits(&self) -> Limits {
+        Limits {
+            max_rate: self.max_rate,
+            accel: self.accel,
+            junction_deviation: self.junction_deviation,
         }
     }
-    v
 }
 
 /// Estimated run time in seconds of `steps` starting from `start`, dwells included, pauses
-/// counted as zero. The planner empties (speed 0) at every dwell and pause.
+/// counted as zero. The planner empties (speed 0) at every dwell and pause, and sees
+/// [`PLANNER_BLOCKS`] blocks ahead, as when a sender keeps GRBL's planner full. Axes a step
+/// leaves unset (NaN, before the program first sets them) keep their value from `start`.
 pub fn estimate(steps: &[Step], start: [f64; 3], m: &Machine) -> f64 {
-    let mut total = 0.0;
+    let mut la = Lookahead::new(m.limits(), PLANNER_BLOCKS);
     let mut pos = start;
-    let mut blocks: Vec<Block> = Vec::new();
     for s in steps {
         match *s {
             Step::Line { to, feed } => {
-                let d = [to[0] - pos[0], to[1] - pos[1], to[2] - pos[2]];
-                let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-                if len < 1e-9 {
-                    pos = to;
-                    continue;
-                }
-                let unit = [d[0] / len, d[1] / len, d[2] / len];
-                let rate_cap = along(&unit, &m.max_rate) / 60.0;
-                let v = feed.map_or(rate_cap, |f| (f / 60.0).min(rate_cap));
-                let a = along(&unit, &m.accel);
-                blocks.push(Block { len, unit, v, a });
+                // An axis the program has not set yet (NaN in `to`) stays where it is, as
+                // on the mill.
+                let to = [0, 1, 2].map(|i| if to[i].is_nan() { pos[i] } else { to[i] });
+                la.push(pos, to, feed);
                 pos = to;
             }
-            Step::Dwell(t) => {
-                total += plan_time(&blocks, m.junction_deviation);
-                blocks.clear();
-                total += t;
-            }
-            Step::Pause => {
-                total += plan_time(&blocks, m.junction_deviation);
-                blocks.clear();
-            }
+            Step::Dwell(t) => la.wait(t),
+            Step::Pause => la.drain(),
         }
     }
-    total + plan_time(&blocks, m.junction_deviation)
-}
-
-/// Time of a chain of blocks that starts and ends at rest.
-fn plan_time(b: &[Block], dev: f64) -> f64 {
-    let n = b.len();
-    if n == 0 {
-        return 0.0;
-    }
-    // Maximum entry speed of each block from the junction with its predecessor.
-    let mut entry = vec![0.0f64; n + 1];
-    for i in 1..n {
-        let (p, q) = (&b[i - 1], &b[i]);
-        let cos = -(p.unit[0] * q.unit[0] + p.unit[1] * q.unit[1] + p.unit[2] * q.unit[2]);
-        let vmax = p.v.min(q.v);
-        entry[i] = if cos > 0.999_999 {
-            0.0
-        } else if cos < -0.999_999 {
-            vmax
-        } else {
-            let sin_half = (0.5 * (1.0 - cos)).sqrt();
-            let a = p.a.min(q.a);
-            (a * dev * sin_half / (1.0 - sin_half)).sqrt().min(vmax)
-        };
-    }
-    // Backward pass: every block must be able to stop by the end.
-    for i in (0..n).rev() {
-        entry[i] = entry[i].min((entry[i + 1].powi(2) + 2.0 * b[i].a * b[i].len).sqrt());
-    }
-    // Forward pass: accelerate no faster than the block allows.
-    for i in 0..n {
-        entry[i + 1] = entry[i + 1].min((entry[i].powi(2) + 2.0 * b[i].a * b[i].len).sqrt());
-    }
-    (0..n)
-        .map(|i| trapezoid(b[i].len, entry[i], entry[i + 1], b[i].v, b[i].a))
-        .sum()
+    la.finish()
 }
 
 /// Time of one block: accelerate from `v0`, cruise at most `vn`, decelerate to `v1`.
 pub fn trapezoid(len: f64, v0: f64, v1: f64, vn: f64, a: f64) -> f64 {
-    let d_acc = (vn * vn - v0 * v0) / (2.0 * a);
-    let d_dec = (vn * vn - v1 * v1) / (2.0 * a);
-    if d_acc + d_dec <= len {
-        (vn - v0) / a + (vn - v1) / a + (len - d_acc - d_dec) / vn
-    } else {
-        // Triangle: peak speed where both ramps meet.
-        let vp = ((2.0 * a * len + v0 * v0 + v1 * v1) / 2.0).sqrt();
-        (vp - v0).max(0.0) / a + (vp - v1).max(0.0) / a
-    }
+    trapezoid_time(len, v0, v1, vn, a)
 }
 
 #[cfg(test)]
@@ -227,6 +166,113 @@ mod tests {
         // Dwells add.
         let d = estimate(&[line(20.0, 0.0), Step::Dwell(2.0)], [0.0; 3], &m);
         assert!((d - one - 2.0).abs() < 1e-9);
+    }
+
+    /// Run `text` on the in-memory simulated mill with its RX buffer kept full, and return
+    /// the simulated seconds until it is Idle again, to within `SIM_DT`.
+    fn sim_seconds(text: &str, fast: bool) -> (f64, Machine) {
+        use isomill_sim::{MachineConfig, State};
+        let mut cfg = MachineConfig::default();
+        let mut m = Machine::default();
+        if fast {
+            for axis in 0..3u16 {
+                cfg.settings.set(110 + axis, 5000.0).unwrap();
+                cfg.settings.set(120 + axis, 500.0).unwrap();
+            }
+            // A slower Z, so axis limits differ along the path.
+            cfg.settings.set(112, 2000.0).unwrap();
+            cfg.settings.set(122, 200.0).unwrap();
+            m.max_rate = [5000.0, 5000.0, 2000.0];
+            m.accel = [500.0, 500.0, 200.0];
+        }
+        let mut mill = isomill_sim::Machine::new(cfg);
+        mill.poll_output();
+        let lines: Vec<String> = text.lines().map(|l| format!("{l}\n")).collect();
+        let mut next = 0;
+        let mut t = 0.0;
+        let mut started = false;
+        loop {
+            while next < lines.len() && mill.rx_free() >= lines[next].len() {
+                mill.handle_bytes(lines[next].as_bytes(), t);
+                next += 1;
+            }
+            mill.poll_output();
+            started |= mill.state() == State::Run;
+            if next == lines.len() && started && mill.state() == State::Idle && !mill.busy() {
+                return (t, m);
+            }
+            assert!(t < 600.0, "the mill never finished");
+            t += SIM_DT;
+            mill.advance(t);
+        }
+    }
+
+    const SIM_DT: f64 = 2e-4;
+
+    fn wavy_raster(seg: f64, rows: usize, per_row: usize) -> String {
+        let mut s = String::from("G21G90G94\nG0X-1Y-1Z-1\nG1F3000\n");
+        for row in 0..rows {
+            let y = -1.0 - row as f64 * 0.5;
+            for k in 0..per_row {
+                let k = if row % 2 == 0 { k } else { per_row - 1 - k };
+                let x = -1.0 - k as f64 * seg;
+                let z = -1.0 - 0.2 * (x * 0.7).sin();
+                s.push_str(&format!("X{x:.3}Y{y:.3}Z{z:.3}\n"));
+            }
+        }
+        s
+    }
+
+    fn steps_of(text: &str) -> Vec<Step> {
+        crate::toolpath::gcode::read_program(text)
+            .unwrap()
+            .into_iter()
+            .map(|(_, s)| s)
+            .collect()
+    }
+
+    /// The estimate and the simulator share one planner model: for programs that keep the
+    /// planner full, the estimate is the simulator's run time to within the test's sampling
+    /// step `SIM_DT` (0.2 ms), plus 1e-6 relative for the stepper's float arithmetic.
+    #[test]
+    fn estimate_matches_the_simulated_mill() {
+        let mixed = "G21G90G94\nG0X-10Y-10Z-2\nG1X-30F1200\nG1X-30Y-25Z-4\nG1X-10Y-10\n\
+                     G4P0.25\nG1X-12Y-10.5F600\nG1X-10Y-10\nG0Z-1\nG0X-40Y-2\nG1Z-6F300\n";
+        // The old example's raster: rapids before every axis is set, spaces in lines.
+        let mut spaced = String::from("G21 G90 G94\nG0 Z-1\nG0 X-40 Y-40\nG1 Z-2 F3000\n");
+        for row in 0..3 {
+            let y = -40.0 + row as f64 * 0.5;
+            for k in 0..=120 {
+                let k = if row % 2 == 0 { k } else { 120 - k };
+                let x = -40.0 + k as f64 * 0.25;
+                let z = -2.0 - 0.2 * (x * 0.7).sin();
+                spaced.push_str(&format!("G1 X{x:.3} Y{y:.3} Z{z:.3}\n"));
+            }
+        }
+        spaced.push_str("G0 Z-1\n");
+        let cases = [
+            ("unset axes first, defaults", spaced, false),
+            (
+                "raster 0.25 mm, GRBL defaults",
+                wavy_raster(0.25, 4, 80),
+                false,
+            ),
+            ("raster 0.1 mm, fast mill", wavy_raster(0.1, 6, 150), true),
+            ("raster 1 mm, fast mill", wavy_raster(1.0, 5, 30), true),
+            ("mixed with a dwell, defaults", mixed.to_string(), false),
+            ("mixed with a dwell, fast mill", mixed.to_string(), true),
+        ];
+        for (name, text, fast) in cases {
+            let (sim, m) = sim_seconds(&text, fast);
+            let est = estimate(&steps_of(&text), [0.0; 3], &m);
+            // The simulator is sampled every SIM_DT, so it reads at most that much late.
+            let d = sim - est;
+            let float = 1e-6 * sim;
+            assert!(
+                d >= -float && d <= SIM_DT + float,
+                "{name}: estimate {est:.5} s, simulator {sim:.5} s"
+            );
+        }
     }
 
     #[test]
