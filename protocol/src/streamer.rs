@@ -59,6 +59,9 @@ pub const MIN_RX_BUFFER: usize = MAX_LINE_CHARS + 1;
 /// The empty-planner barrier.
 pub const BARRIER: &[u8] = b"G4P0\n";
 
+/// Status poll period once every line is answered and only the mill's Idle is awaited.
+pub const COMPLETION_POLL: Duration = Duration::from_millis(10);
+
 /// How lines are paced.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum StreamMode {
@@ -332,7 +335,7 @@ impl Streamer {
     }
 
     /// One parsed message from the mill.
-    pub fn handle_message(&mut self, msg: Message, _now: Duration) {
+    pub fn handle_message(&mut self, msg: Message, now: Duration) {
         match msg {
             Message::Ok | Message::Error(_) => self.handle_response(msg),
             Message::Alarm(code) => {
@@ -342,7 +345,7 @@ impl Streamer {
                 }
             }
             Message::Banner { .. } => self.handle_reset(),
-            Message::Status(r) => self.handle_status(r),
+            Message::Status(r) => self.handle_status(r, now),
             Message::Options { rx_buffer, .. } => {
                 if self.cfg.follow_reported_rx_size {
                     self.budget = usize::from(rx_buffer).max(MIN_RX_BUFFER);
@@ -402,7 +405,7 @@ impl Streamer {
         }
     }
 
-    fn handle_status(&mut self, r: StatusReport) {
+    fn handle_status(&mut self, r: StatusReport, now: Duration) {
         let state = r.state;
         self.events.push_back(Event::Status(r));
         match self.phase {
@@ -410,6 +413,11 @@ impl Streamer {
                 if matches!(state, MachineState::Idle | MachineState::Check) {
                     self.phase = Phase::Complete;
                     self.events.push_back(Event::ProgramComplete);
+                } else if let Some(t) = self.next_status {
+                    // Every line is answered: the job's end shows only in a report, so ask
+                    // again soon. One `?` at a time (the next waits for this answer), so a
+                    // slow link is never flooded.
+                    self.next_status = Some(t.min(now + COMPLETION_POLL));
                 }
             }
             Phase::Aborting { reset_sent: false } => {
@@ -549,5 +557,36 @@ impl Streamer {
 
     pub fn is_paused(&self) -> bool {
         self.paused
+    }
+}
+
+#[cfg(test)]
+mod completion_tests {
+    use super::*;
+    use crate::status::StatusReport;
+
+    fn report(state: MachineState) -> Vec<u8> {
+        Message::Status(StatusReport::new(state, [0.0; 3])).to_wire()
+    }
+
+    #[test]
+    fn once_all_is_answered_the_next_poll_follows_each_report_soon() {
+        let ms = Duration::from_millis;
+        let program = Program::from_text("G1X1F100\n").unwrap();
+        let mut s = Streamer::new(program, StreamerConfig::default()).unwrap();
+        s.start(ms(0));
+        while s.poll_transmit().is_some() {}
+        assert_eq!(s.poll_timeout(), Some(ms(200)), "the normal interval while lines are out");
+        s.handle_bytes(b"ok\r\n", ms(5));
+        assert_eq!(s.poll_transmit(), Some(vec![b'?']), "all answered: ask at once");
+        // Still running: the next `?` comes COMPLETION_POLL after this report, not 200 ms.
+        s.handle_bytes(&report(MachineState::Run), ms(7));
+        assert_eq!(s.poll_timeout(), Some(ms(7) + COMPLETION_POLL));
+        s.handle_timeout(ms(7) + COMPLETION_POLL);
+        assert_eq!(s.poll_transmit(), Some(vec![b'?']));
+        // No answer yet: only the normal interval's fallback poll.
+        assert_eq!(s.poll_timeout(), Some(ms(7) + COMPLETION_POLL + ms(200)));
+        s.handle_bytes(&report(MachineState::Idle), ms(20));
+        assert!(std::iter::from_fn(|| s.poll_event()).any(|e| e == Event::ProgramComplete));
     }
 }
