@@ -576,9 +576,17 @@ mod completion_tests {
         let mut s = Streamer::new(program, StreamerConfig::default()).unwrap();
         s.start(ms(0));
         while s.poll_transmit().is_some() {}
-        assert_eq!(s.poll_timeout(), Some(ms(200)), "the normal interval while lines are out");
+        assert_eq!(
+            s.poll_timeout(),
+            Some(ms(200)),
+            "the normal interval while lines are out"
+        );
         s.handle_bytes(b"ok\r\n", ms(5));
-        assert_eq!(s.poll_transmit(), Some(vec![b'?']), "all answered: ask at once");
+        assert_eq!(
+            s.poll_transmit(),
+            Some(vec![b'?']),
+            "all answered: ask at once"
+        );
         // Still running: the next `?` comes COMPLETION_POLL after this report, not 200 ms.
         s.handle_bytes(&report(MachineState::Run), ms(7));
         assert_eq!(s.poll_timeout(), Some(ms(7) + COMPLETION_POLL));

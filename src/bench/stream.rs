@@ -6,10 +6,13 @@
 //! ([`crate::toolpath::motion::estimate`], the simulator's own planner model with a planner
 //! that never starves). Efficiency is `max(link, motion) / wall`.
 //!
-//! Each case runs three senders: the daemon's [`SerialLink`] (character counting, what a
+//! Each case runs five senders. On a virtual cable ([`via_virtual`]: the streamer and the
+//! in-memory mill joined by wires paced at the baud rate, simulated time, no operating
+//! system) character counting and send-response give the streamer's own efficiency. On the
+//! pseudo-terminal in real time: the daemon's [`SerialLink`] (character counting, what a
 //! job uses), the protocol crate's streamer in a plain blocking loop with character
-//! counting (the streamer alone, without the daemon around it), and the same loop in
-//! send-response mode (the baseline). One case is link-limited (a fast router, 0.05 mm
+//! counting (the streamer without the daemon around it), and the same loop in
+//! send-response mode (the baseline). The real-time figures depend on the machine's load. One case is link-limited (a fast router, 0.05 mm
 //! segments), one motion-limited (GRBL's default rates, 0.25 mm segments).
 //! Measured, never asserted.
 
@@ -19,7 +22,8 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use isomill_protocol::{Event, Program as PProgram, StreamMode, Streamer, StreamerConfig};
-use isomill_sim::{Sim, SimConfig};
+use isomill_sim::link::Wire;
+use isomill_sim::{MachineConfig, Sim, SimConfig};
 use thiserror::Error;
 
 use super::csv::{num, Table};
@@ -140,6 +144,8 @@ impl StreamPlan {
 /// How a program is sent.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Sender {
+    /// The streamer and the in-memory mill on a virtual paced cable (no OS in the loop).
+    Virtual(StreamMode),
     /// The daemon's serial link (character counting).
     Daemon,
     /// The protocol streamer in a blocking loop.
@@ -149,6 +155,8 @@ pub enum Sender {
 impl Sender {
     pub fn name(self) -> &'static str {
         match self {
+            Sender::Virtual(StreamMode::CharacterCounting) => "virtual-cc",
+            Sender::Virtual(StreamMode::SendResponse) => "virtual-sr",
             Sender::Daemon => "daemon-cc",
             Sender::Plain(StreamMode::CharacterCounting) => "plain-cc",
             Sender::Plain(StreamMode::SendResponse) => "plain-sr",
@@ -199,22 +207,105 @@ pub fn bounds(
     ))
 }
 
+fn machine_config(case: &Case) -> Result<MachineConfig, StreamBenchError> {
+    let mut cfg = MachineConfig::default();
+    for axis in 0..3u16 {
+        for (id, v) in [(110 + axis, case.max_rate), (120 + axis, case.accel)] {
+            cfg.settings.set(id, v).map_err(|e| StreamBenchError::Run {
+                case: case.name.clone(),
+                why: format!("${id}={v}: {e:?}"),
+            })?;
+        }
+    }
+    Ok(cfg)
+}
+
 fn spawn(port: &Path, case: &Case, baud: u32) -> Result<isomill_sim::SimHandle, StreamBenchError> {
     let mut cfg = SimConfig::new(port);
     cfg.baud = baud;
     cfg.time_scale = 1.0;
-    for axis in 0..3u16 {
-        for (id, v) in [(110 + axis, case.max_rate), (120 + axis, case.accel)] {
-            cfg.machine
-                .settings
-                .set(id, v)
-                .map_err(|e| StreamBenchError::Run {
-                    case: case.name.clone(),
-                    why: format!("${id}={v}: {e:?}"),
-                })?;
-        }
-    }
+    cfg.machine = machine_config(case)?;
     Ok(Sim::spawn(cfg)?.0)
+}
+
+fn secs(t: f64) -> Duration {
+    Duration::from_secs_f64(t.max(0.0))
+}
+
+/// Simulated seconds of one job on a virtual cable: the protocol streamer and the in-memory
+/// mill joined by two [`Wire`]s paced at the baud rate, time jumping from event to event.
+/// No operating system in the loop, so this is the streamer's own efficiency: what the
+/// real-time runs lose beyond it is scheduling, pty and wake-up latency.
+pub fn via_virtual(
+    text: &str,
+    case: &Case,
+    mode: StreamMode,
+    plan: &StreamPlan,
+) -> Result<f64, StreamBenchError> {
+    let err = |why: String| StreamBenchError::Run {
+        case: case.name.clone(),
+        why,
+    };
+    let mut m = isomill_sim::Machine::new(machine_config(case)?);
+    m.poll_output();
+    let (mut to_mill, mut to_host) = (Wire::new(plan.baud), Wire::new(plan.baud));
+    let prog = PProgram::from_text(text).map_err(|e| err(e.to_string()))?;
+    let cfg = StreamerConfig {
+        mode,
+        status_interval: Some(plan.status_poll),
+        ..StreamerConfig::default()
+    };
+    let mut s = Streamer::new(prog, cfg).map_err(|e| err(e.to_string()))?;
+    let mut t = 0.0f64;
+    s.start(secs(t));
+    let mut arrived: Vec<(u8, f64)> = Vec::new();
+    let mut back: Vec<u8> = Vec::new();
+    for _ in 0..100_000_000u64 {
+        arrived.clear();
+        to_mill.receive_timed(t, &mut arrived);
+        for &(b, at) in &arrived {
+            m.handle_bytes(&[b], at);
+            to_host.send(&m.poll_output(), at);
+        }
+        m.advance(t);
+        to_host.send(&m.poll_output(), t);
+        back.clear();
+        to_host.receive(t, &mut back);
+        if !back.is_empty() {
+            s.handle_bytes(&back, secs(t));
+        }
+        s.handle_timeout(secs(t));
+        while let Some(ev) = s.poll_event() {
+            match ev {
+                Event::ProgramComplete => return Ok(t),
+                Event::LineRejected { line, code } => {
+                    return Err(err(format!("virtual: line {line}: error:{code}")))
+                }
+                Event::Alarm { code } => return Err(err(format!("virtual: ALARM:{code}"))),
+                Event::Halted(h) => return Err(err(format!("virtual: halted: {h:?}"))),
+                _ => {}
+            }
+        }
+        // What the answers just freed goes out now, not at the next event.
+        while let Some(b) = s.poll_transmit() {
+            to_mill.send(&b, t);
+        }
+        let next = [
+            to_mill.next_arrival(),
+            to_host.next_arrival(),
+            m.next_event(),
+            s.poll_timeout().map(|d| d.as_secs_f64()),
+        ]
+        .into_iter()
+        .flatten()
+        .fold(f64::INFINITY, f64::min);
+        if !next.is_finite() || t > 3600.0 {
+            return Err(err(format!("virtual: stalled at {t:.3} s")));
+        }
+        // Time only moves forward; an event already due is handled on the next pass.
+        t = next.max(t);
+    }
+    Err(err(format!("virtual: no end after {t:.3} s")))
 }
 
 /// Wall seconds of one job through the daemon's serial link, from `start_stream` to `Done`.
@@ -349,18 +440,25 @@ pub fn run(
         let (lines, bytes, link_s, motion_s) =
             bounds(&text, &case.machine(), plan.baud).map_err(err)?;
         for sender in [
+            Sender::Virtual(StreamMode::CharacterCounting),
+            Sender::Virtual(StreamMode::SendResponse),
             Sender::Daemon,
             Sender::Plain(StreamMode::CharacterCounting),
             Sender::Plain(StreamMode::SendResponse),
         ] {
-            // A fresh mill for every run, published next to the results.
-            let port = out.join(format!("mill-{}.pty", rows.len()));
-            let _sim = spawn(&port, case, plan.baud)?;
             let wall_s = match sender {
-                Sender::Daemon => via_daemon(&port, &text, plan),
-                Sender::Plain(mode) => via_plain(&port, &text, mode, plan),
-            }
-            .map_err(|why| err(format!("{}: {why}", sender.name())))?;
+                Sender::Virtual(mode) => via_virtual(&text, case, mode, plan)?,
+                _ => {
+                    // A fresh mill for every run, published next to the results.
+                    let port = out.join(format!("mill-{}.pty", rows.len()));
+                    let _sim = spawn(&port, case, plan.baud)?;
+                    match sender {
+                        Sender::Plain(mode) => via_plain(&port, &text, mode, plan),
+                        _ => via_daemon(&port, &text, plan),
+                    }
+                    .map_err(|why| err(format!("{}: {why}", sender.name())))?
+                }
+            };
             let row = StreamRow {
                 case: case.name.clone(),
                 sender: sender.name(),
@@ -471,6 +569,34 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// On the virtual cable (simulated time, deterministic) nothing beats either bound,
+    /// and character counting beats send-response when the link is the limit.
+    #[test]
+    fn virtual_runs_respect_both_bounds() {
+        let p = StreamPlan::full();
+        let mut c = p.cases[0].clone();
+        c.rows = 2;
+        c.per_row = 150;
+        let text = c.program();
+        let (_, _, link, motion) = bounds(&text, &c.machine(), p.baud).unwrap();
+        let cc = via_virtual(&text, &c, StreamMode::CharacterCounting, &p).unwrap();
+        let sr = via_virtual(&text, &c, StreamMode::SendResponse, &p).unwrap();
+        assert!(
+            cc >= link && cc >= motion,
+            "cc {cc} link {link} motion {motion}"
+        );
+        assert!(sr > cc * 1.05, "sr {sr} cc {cc}");
+        // Motion-limited: the mill's time is the estimate, the sender adds little.
+        let mut c = p.cases[1].clone();
+        c.rows = 1;
+        c.per_row = 40;
+        let text = c.program();
+        let (_, _, link, motion) = bounds(&text, &c.machine(), p.baud).unwrap();
+        assert!(motion > 10.0 * link);
+        let cc = via_virtual(&text, &c, StreamMode::CharacterCounting, &p).unwrap();
+        assert!(cc >= motion, "cc {cc} motion {motion}");
     }
 
     #[test]
