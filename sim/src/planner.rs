@@ -5,6 +5,10 @@
 //! from a full stop after the last block, then a forward pass from the executing block's
 //! present speed) whenever blocks, overrides or the hold state change; with at most 15
 //! blocks this costs nothing and removes GRBL's incremental bookkeeping.
+//!
+//! The arithmetic (axis limits, junction speeds, the replanning pass) is
+//! [`isomill_protocol::motion`], which the host's run-time estimate runs too, so the two
+//! cannot drift apart; this module adds the queue, the stepper, holds and overrides.
 
 use std::collections::VecDeque;
 
@@ -488,6 +492,40 @@ mod tests {
         assert!((t - want).abs() < 0.01, "{t} vs {want}");
         assert!((vmax - 5.0).abs() < 1e-6);
         assert_eq!(pieces.last().unwrap().to, [10.0, 0.0, 0.0]);
+    }
+
+    #[test]
+    fn a_long_step_returns_when_motion_ends() {
+        // Two blocks, one call each with a long interval: each call stops at its block's
+        // end, the last one included, so the caller's clock knows when motion stopped.
+        let s = Settings::default();
+        let mut p = Planner::new([0.0; 3]);
+        p.push([10.0, 0.0, 0.0], MotionKind::Feed, 300.0, 0.0, None, &s);
+        p.push([10.0, 10.0, 0.0], MotionKind::Feed, 300.0, 0.0, None, &s);
+        let mut out = Vec::new();
+        let mut t = 0.0;
+        let mut calls = 0;
+        while !p.is_empty() {
+            t += p.step(100.0, 100.0, &mut out);
+            calls += 1;
+        }
+        assert_eq!(calls, 2);
+        let j = p_entry_90(&s);
+        let want = isomill_protocol::motion::trapezoid_time(10.0, 0.0, j, 5.0, 10.0) * 2.0;
+        assert!((t - want).abs() < 1e-9, "{t} vs {want}");
+        assert_eq!(
+            p.step(1.0, 1.0, &mut out),
+            1.0,
+            "nothing queued: the interval passes"
+        );
+    }
+
+    /// The junction speed of a 90° corner in XY at 300 mm/min.
+    fn p_entry_90(s: &Settings) -> f64 {
+        let mut p = Planner::new([0.0; 3]);
+        p.push([10.0, 0.0, 0.0], MotionKind::Feed, 300.0, 0.0, None, s);
+        p.push([10.0, 10.0, 0.0], MotionKind::Feed, 300.0, 0.0, None, s);
+        p.blocks[1].entry
     }
 
     #[test]
