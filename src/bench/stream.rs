@@ -12,9 +12,12 @@
 //! pseudo-terminal in real time: the daemon's [`SerialLink`] (character counting, what a
 //! job uses), the protocol crate's streamer in a plain blocking loop with character
 //! counting (the streamer without the daemon around it), and the same loop in
-//! send-response mode (the baseline). The real-time figures depend on the machine's load. One case is link-limited (a fast router, 0.05 mm
-//! segments), one motion-limited (GRBL's default rates, 0.25 mm segments).
-//! Measured, never asserted.
+//! send-response mode (the baseline). The real-time figures depend on the machine's load.
+//!
+//! Cases: link-limited (a small router, `$110…$112` = 5000 mm/min, `$120…$122` = 500 mm/s²,
+//! 0.02 mm segments at F3000: the 15-block look-ahead would allow more lines a second than
+//! 115 200 baud carries), the same router at 0.2 mm segments (the planner sets the pace),
+//! and motion-limited (GRBL's default rates, 0.25 mm segments). Measured, never asserted.
 
 use std::io::{Read as _, Write as _};
 use std::path::{Path, PathBuf};
@@ -118,6 +121,17 @@ impl StreamPlan {
                     max_rate: 5000.0,
                     accel: 500.0,
                 },
+                // The old `mill` branch's case: the same router at 0.2 mm segments, where
+                // the planner rather than the link sets the pace.
+                Case {
+                    name: "router-0.2mm".into(),
+                    seg_mm: 0.2,
+                    rows: 8,
+                    per_row: 100,
+                    feed: 3000.0,
+                    max_rate: 5000.0,
+                    accel: 500.0,
+                },
                 Case {
                     name: "motion-limited".into(),
                     seg_mm: 0.25,
@@ -131,12 +145,13 @@ impl StreamPlan {
         }
     }
 
-    /// Shorter rasters (about a second each) for a smoke run.
+    /// Shorter rasters (one or two seconds each) for a smoke run.
     pub fn quick() -> StreamPlan {
         let mut p = StreamPlan::full();
-        for c in &mut p.cases {
-            c.rows = 2;
-        }
+        p.cases[0].rows = 2;
+        p.cases[1].rows = 2;
+        p.cases[2].rows = 1;
+        p.cases[2].per_row = 40;
         p
     }
 }
@@ -589,7 +604,7 @@ mod tests {
         );
         assert!(sr > cc * 1.05, "sr {sr} cc {cc}");
         // Motion-limited: the mill's time is the estimate, the sender adds little.
-        let mut c = p.cases[1].clone();
+        let mut c = p.cases[2].clone();
         c.rows = 1;
         c.per_row = 40;
         let text = c.program();

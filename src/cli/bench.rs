@@ -34,7 +34,7 @@ pub struct StreamBenchArgs {
     /// Output directory (created if missing).
     #[arg(long, default_value = "out/bench")]
     pub out: PathBuf,
-    /// Shorter rasters (a few seconds in all).
+    /// Shorter rasters (about 15 s in all).
     #[arg(long)]
     pub quick: bool,
 }
