@@ -22,10 +22,10 @@ pub enum BenchWhat {
     /// target against run time (estimated, simulated), lines and measured deviation. Writes
     /// toolpath.csv and toolpath.png.
     Toolpath(ToolpathBenchArgs),
-    /// Streaming efficiency at 115 200 baud on the paced simulator (real time): wall time
-    /// against max(link-limited, motion-limited) for a link-limited and a motion-limited
-    /// short-segment raster; the daemon's link, the streamer alone, send-response. Writes
-    /// stream.csv. About a minute.
+    /// Streaming efficiency at 115 200 baud on the paced simulator: wall time against
+    /// max(link-limited, motion-limited) for short-segment rasters (link-limited, router at
+    /// 0.2 mm, motion-limited); a virtual paced cable, the daemon's link, the streamer
+    /// alone, send-response. Writes stream.csv. About a minute and a half.
     Stream(StreamBenchArgs),
 }
 
@@ -34,7 +34,7 @@ pub struct StreamBenchArgs {
     /// Output directory (created if missing).
     #[arg(long, default_value = "out/bench")]
     pub out: PathBuf,
-    /// Shorter rasters (about 15 s in all).
+    /// Shorter rasters (about 20 s in all).
     #[arg(long)]
     pub quick: bool,
 }
