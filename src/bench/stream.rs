@@ -371,6 +371,7 @@ fn via_daemon(port: &Path, text: &str, plan: &StreamPlan) -> Result<f64, String>
             Program {
                 lines,
                 total: text.lines().count() as u64,
+                done_before: 0,
             },
             tx,
         )

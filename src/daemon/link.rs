@@ -59,6 +59,10 @@ pub struct Program {
     pub lines: Vec<(u64, String)>,
     /// Lines in the file.
     pub total: u64,
+    /// The last file line done before this program starts (the resume point; 0 for a fresh
+    /// job): progress starts there, not at the first line's number less one, since a
+    /// resume's lead-in lines carry the resume point's number.
+    pub done_before: u64,
 }
 
 /// What a stream reports back to the runner.

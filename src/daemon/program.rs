@@ -59,6 +59,7 @@ pub fn prepare(text: &str, file: &str, from_line: u64) -> Result<Program, Progra
     Ok(Program {
         lines,
         total: all.total,
+        done_before: from_line,
     })
 }
 
@@ -115,7 +116,11 @@ pub fn code_lines(text: &str, file: &str) -> Result<Program, ProgramError> {
     if lines.is_empty() {
         return Err(ProgramError::Empty { file: file.into() });
     }
-    Ok(Program { lines, total })
+    Ok(Program {
+        lines,
+        total,
+        done_before: 0,
+    })
 }
 
 #[cfg(test)]

@@ -107,6 +107,7 @@ pub fn resumed(
     Ok(Program {
         lines,
         total: all.total,
+        done_before: from_line,
     })
 }
 

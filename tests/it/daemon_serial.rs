@@ -42,6 +42,12 @@ impl Drop for FakeGrbl {
 
 /// A GRBL that answers `ok` to every program line except the `error_at`-th (1-based).
 fn fake_grbl(error_at: Option<usize>) -> FakeGrbl {
+    fake_grbl_with(error_at, None)
+}
+
+/// As [`fake_grbl`], holding back the first program line's `ok` for `first_ok_delay` while
+/// still answering `?`.
+fn fake_grbl_with(error_at: Option<usize>, first_ok_delay: Option<Duration>) -> FakeGrbl {
     let (mut master, slave) = {
         let _g = PTY.lock().unwrap();
         TTYPort::pair().unwrap()
@@ -56,7 +62,15 @@ fn fake_grbl(error_at: Option<usize>) -> FakeGrbl {
         let mut line = Vec::new();
         let mut n = 0usize;
         let mut buf = [0u8; 256];
+        let mut held_ok: Option<(std::time::Instant, Vec<u8>)> = None;
         while !stop2.load(Ordering::SeqCst) {
+            if held_ok
+                .as_ref()
+                .is_some_and(|(at, _)| *at <= std::time::Instant::now())
+            {
+                let (_, rest) = held_ok.take().unwrap();
+                let _ = master.write_all(&rest);
+            }
             let got = match master.read(&mut buf) {
                 Ok(k) => k,
                 Err(e) if e.kind() == std::io::ErrorKind::TimedOut => continue,
@@ -91,10 +105,18 @@ fn fake_grbl(error_at: Option<usize>) -> FakeGrbl {
                             _ => {
                                 n += 1;
                                 lines2.lock().unwrap().push(l);
-                                if Some(n) == error_at {
-                                    out.extend_from_slice(b"error:22\r\n");
+                                let answer: &[u8] = if Some(n) == error_at {
+                                    b"error:22\r\n"
                                 } else {
-                                    out.extend_from_slice(b"ok\r\n");
+                                    b"ok\r\n"
+                                };
+                                match (&mut held_ok, first_ok_delay) {
+                                    (Some((_, rest)), _) => rest.extend_from_slice(answer),
+                                    (None, Some(d)) if n == 1 => {
+                                        held_ok =
+                                            Some((std::time::Instant::now() + d, answer.to_vec()))
+                                    }
+                                    _ => out.extend_from_slice(answer),
                                 }
                             }
                         }
@@ -180,6 +202,81 @@ fn run_job(root: &Path, grbl: &FakeGrbl, lines: usize) -> JobRecord {
     tx.send(true).unwrap();
     thread.join().unwrap();
     end
+}
+
+/// A resumed program's lead-in lines carry the resume point's number; status reports that
+/// arrive before the first `ok` must not report progress before that point (the journal
+/// refuses progress that goes back, which used to fail resumed jobs now and then).
+#[test]
+fn progress_of_a_resumed_program_starts_at_its_resume_point() {
+    use isomill::daemon::link::{Program, StreamEvent};
+    let dir = tempfile::tempdir().unwrap();
+    let grbl = fake_grbl_with(None, Some(Duration::from_millis(300)));
+    let text = format!(
+        "[serial]\nport = \"{}\"\n[machine]\ntravel_mm = [200, 200, 100]\nsafe_z_mm = 5\n\
+         [storage]\ndata_dir = \"data\"\n[api]\nsocket = \"api.sock\"\n\
+         [timing]\nstatus_poll_ms = 20\nwatchdog_ms = 30000\n",
+        grbl.path
+    );
+    let s = config::parse(&text, Path::new("isomill.toml"), dir.path()).unwrap();
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let events = rt.block_on(async move {
+        let link = SerialLink::spawn(s.serial.clone(), s.machine.clone(), s.timing.clone());
+        let mut st = link.status();
+        while !(st.borrow().connected && st.borrow().state == "Idle") {
+            st.changed().await.unwrap();
+        }
+        let (tx, mut rx) = tokio::sync::mpsc::channel(1024);
+        let lines = vec![
+            (7, "G0Z5".to_string()),
+            (7, "G1X-1F300".to_string()),
+            (8, "G1X-2".to_string()),
+            (9, "G1X-3".to_string()),
+        ];
+        link.start_stream(
+            1,
+            Program {
+                lines,
+                total: 9,
+                done_before: 7,
+            },
+            tx,
+        )
+        .unwrap();
+        let mut seen = Vec::new();
+        while let Some(ev) = rx.recv().await {
+            let end = !matches!(ev, StreamEvent::Progress { .. });
+            seen.push(ev);
+            if end {
+                break;
+            }
+        }
+        seen
+    });
+    assert_eq!(events.last(), Some(&StreamEvent::Done), "{events:?}");
+    let progress: Vec<(u64, u64)> = events
+        .iter()
+        .filter_map(|e| match e {
+            StreamEvent::Progress { acked, executed } => Some((*acked, *executed)),
+            _ => None,
+        })
+        .collect();
+    assert!(
+        progress.len() > 3,
+        "status reports arrived while the first ok was held: {progress:?}"
+    );
+    assert!(
+        progress.iter().all(|&(a, e)| a >= 7 && e >= 7 && e <= a),
+        "{progress:?}"
+    );
+    assert!(progress
+        .windows(2)
+        .all(|w| w[1].0 >= w[0].0 && w[1].1 >= w[0].1));
+    assert_eq!(progress.last(), Some(&(9, 9)));
 }
 
 #[test]

@@ -206,6 +206,22 @@ fn alarm_fails_the_job_and_stops_the_queue() {
     assert!(problem.contains("ALARM:1"), "{st}");
 }
 
+/// A mill that keeps answering `?` but never answers one line (so character counting waits
+/// for ever) makes no progress: status reports alone must not keep the job alive.
+#[test]
+fn a_mill_that_reports_but_never_answers_trips_the_watchdog() {
+    let dir = tempfile::tempdir().unwrap();
+    let _sim = spawn_sim(dir.path(), "withhold-ok@150");
+    let d = start(dir.path(), "watchdog_ms = 1000");
+    let end = d.run(&program());
+    assert_eq!(end.stage, Stage::Failed);
+    let reason = end.reason.unwrap();
+    assert!(
+        reason.contains("watchdog: no progress") && reason.contains("Idle"),
+        "{reason}"
+    );
+}
+
 #[test]
 fn stalled_mill_trips_the_watchdog() {
     let dir = tempfile::tempdir().unwrap();

@@ -49,7 +49,7 @@ impl Task {
         let now = || Instant::now() - epoch;
         s.start(now());
         let mut acked: Vec<u64> = Vec::new();
-        let mut executed = program.lines.first().map_or(0, |l| l.0.saturating_sub(1));
+        let mut executed = program.done_before;
         let mut failure: Option<(Option<u64>, String)> = None;
         let mut last_rx = Instant::now();
         let dead = self.timing.status_poll * self.timing.dead_after_polls;
