@@ -107,7 +107,9 @@ pub fn run_gcode_job(
         std::process::id(),
         RUNS.fetch_add(1, Ordering::Relaxed)
     ));
-    let s = settings(port, machine, &data_dir, &input_dir, &socket)?;
+    // The daemon's config resolves paths against its own base, not our working directory.
+    let port = std::path::absolute(port).with_context(|| port.display().to_string())?;
+    let s = settings(&port, machine, &data_dir, &input_dir, &socket)?;
     let (serial, mach, timing) = (s.serial.clone(), s.machine.clone(), s.timing.clone());
     let daemon = Background::start(s, move || -> Arc<dyn MillLink> {
         Arc::new(SerialLink::spawn(serial, mach, timing))

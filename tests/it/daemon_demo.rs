@@ -453,17 +453,37 @@ const DEMO_MACHINE: config::MachineSettings = config::MachineSettings {
     safe_z_mm: 5.0,
 };
 
+/// `p` (under the working directory) as a relative path, as `isomill demo --out out` gives.
+fn relative_to_cwd(p: &Path) -> PathBuf {
+    let cwd = std::fs::canonicalize(std::env::current_dir().unwrap()).unwrap();
+    let p = std::fs::canonicalize(p.parent().unwrap())
+        .unwrap()
+        .join(p.file_name().unwrap());
+    p.strip_prefix(&cwd)
+        .expect("a directory under the working directory")
+        .to_path_buf()
+}
+
 #[test]
 fn the_demos_daemon_job_streams_the_whole_program() {
-    let dir = tempfile::tempdir().unwrap();
+    // Under the working directory (the target dir's scratch space), so that the paths below
+    // can be relative without `..`.
+    let scratch = Path::new(env!("CARGO_TARGET_TMPDIR"));
+    let cwd = std::fs::canonicalize(".").unwrap();
+    let base = match std::fs::canonicalize(scratch) {
+        Ok(s) if s.starts_with(&cwd) => s,
+        _ => cwd,
+    };
+    let dir = tempfile::tempdir_in(base).unwrap();
     let sim = demo_sim(dir.path(), "");
     let fresh = sim.stock().unwrap();
     let nc = demo_program(dir.path());
+    // Relative paths, as the README's `cargo run --release -- demo` passes them.
     let run = isomill::cli::demo_daemon::run_gcode_job(
-        &nc,
-        sim.link(),
+        &relative_to_cwd(&nc),
+        &relative_to_cwd(sim.link()),
         &DEMO_MACHINE,
-        &dir.path().join("d"),
+        &relative_to_cwd(&dir.path().join("d")),
     )
     .unwrap();
     use Stage::*;
