@@ -13,7 +13,6 @@ use isomill::daemon::background::Background;
 use isomill::daemon::client::Client;
 use isomill::daemon::config::{self, Settings};
 use isomill::daemon::job::{PlacementSpec, Stage, ToolpathSpec};
-use isomill::daemon::journal::JobRecord;
 use isomill::daemon::link::NoMill;
 use isomill::daemon::link::{LinkError, MillCommand, MillLink, MillStatus, Program, StreamEvent};
 use isomill::daemon::planning::{self, PlanInput};
@@ -42,38 +41,7 @@ fn settings(root: &Path, port: &Path, extra: &str) -> Settings {
     config::parse(&text, Path::new("isomill.toml"), root).unwrap()
 }
 
-fn wait_idle(c: &mut Client) {
-    let mut last = serde_json::Value::Null;
-    for _ in 0..500 {
-        let st = c.request(&Request::Status).unwrap();
-        let m = &st["status"]["mill"];
-        if m["connected"] == true && m["state"] == "Idle" {
-            return;
-        }
-        last = st;
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    panic!("the mill never came up Idle: {last}");
-}
-
-/// Follows events until job `id` ends; returns the stages seen and the last record.
-fn follow(sub: &mut Client, id: u64) -> (Vec<Stage>, JobRecord) {
-    let mut stages = Vec::new();
-    loop {
-        let ev = sub.next_event().unwrap().expect("the daemon closed");
-        if let Event::Job { job } = ev {
-            if job.id != id {
-                continue;
-            }
-            if stages.last() != Some(&job.stage) {
-                stages.push(job.stage);
-            }
-            if job.stage.is_terminal() {
-                return (stages, job);
-            }
-        }
-    }
-}
+use crate::common::{follow, wait_idle};
 
 const TOOLS: &str =
     "[tools.ball3]\nshape = \"ball:3\"\nfeed_mm_min = 800\nplunge_mm_min = 200\nrpm = 12000\n";

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
 
-use isomill::daemon::api::{Event, Request};
+use isomill::daemon::api::Request;
 use isomill::daemon::client::Client;
 use isomill::daemon::config;
 use isomill::daemon::job::Stage;
@@ -82,18 +82,7 @@ impl Running {
     }
 
     fn wait_idle(&self) {
-        let mut c = self.client();
-        let mut last = serde_json::Value::Null;
-        for _ in 0..500 {
-            let st = c.request(&Request::Status).unwrap();
-            let m = &st["status"]["mill"];
-            if m["connected"] == true && m["state"] == "Idle" {
-                return;
-            }
-            last = st;
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        panic!("the mill never came up Idle: {last}");
+        crate::common::wait_idle(&mut self.client());
     }
 
     /// Submits `text` as a G-code job and follows it to its end.
@@ -118,13 +107,7 @@ impl Running {
 }
 
 fn follow(sub: &mut Client, id: u64) -> JobRecord {
-    loop {
-        if let Some(Event::Job { job }) = sub.next_event().unwrap() {
-            if job.id == id && job.stage.is_terminal() {
-                return job;
-            }
-        }
-    }
+    crate::common::follow(sub, id).1
 }
 
 fn max_diff(a: &HeightField, b: &HeightField) -> f64 {

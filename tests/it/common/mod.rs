@@ -46,3 +46,45 @@ impl ServedDaemon {
         self.inner.take().unwrap().stop().unwrap();
     }
 }
+
+/// Polls the daemon's status until its mill is connected and Idle (10 s at most).
+pub fn wait_idle(c: &mut isomill::daemon::client::Client) {
+    use isomill::daemon::api::Request;
+    let mut last = serde_json::Value::Null;
+    for _ in 0..500 {
+        let st = c.request(&Request::Status).unwrap();
+        let m = &st["status"]["mill"];
+        if m["connected"] == true && m["state"] == "Idle" {
+            return;
+        }
+        last = st;
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    panic!("the mill never came up Idle: {last}");
+}
+
+/// Follows a subscription until job `id` ends; returns the stages seen and the last record.
+pub fn follow(
+    sub: &mut isomill::daemon::client::Client,
+    id: u64,
+) -> (
+    Vec<isomill::daemon::job::Stage>,
+    isomill::daemon::journal::JobRecord,
+) {
+    use isomill::daemon::api::Event;
+    let mut stages = Vec::new();
+    loop {
+        let ev = sub.next_event().unwrap().expect("the daemon closed");
+        if let Event::Job { job } = ev {
+            if job.id != id {
+                continue;
+            }
+            if stages.last() != Some(&job.stage) {
+                stages.push(job.stage);
+            }
+            if job.stage.is_terminal() {
+                return (stages, job);
+            }
+        }
+    }
+}
