@@ -10,7 +10,8 @@
 //! axis is not checked: the mill's soft limits stay the last guard.
 //!
 //! Work coordinates are taken to equal machine coordinates (work offset 0): the envelope is
-//! GRBL's `−$13x … 0` for a machine homed at the positive end.
+//! GRBL's `−$13x … 0` for a machine homed at the positive end. A resumed job whose program a
+//! render job planned is checked against that job's stock too (`planning::planned_stock`).
 
 use isomill_protocol::block::AxisCommand;
 use isomill_protocol::{parse_block, Distance, ModalState, MotionMode, NonModal, Plane};

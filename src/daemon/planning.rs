@@ -31,6 +31,8 @@ pub enum PlanError {
         path: PathBuf,
         error: std::io::Error,
     },
+    #[error("{path}: field `plan.stock`: {what}")]
+    Report { path: PathBuf, what: String },
 }
 
 pub struct PlanInput {
@@ -75,6 +77,41 @@ fn write(path: &Path, bytes: &[u8]) -> Result<(), PlanError> {
     })
 }
 
+/// The stock a render job planned `program` for, from the `report.json` beside it (`None`
+/// when there is none: the program was not planned by a job), so that a resumed job is
+/// checked against the stock as well as the travel.
+pub fn planned_stock(program: &Path) -> Result<Option<Stock>, PlanError> {
+    let Some(path) = program.parent().map(|d| d.join(REPORT_JSON)) else {
+        return Ok(None);
+    };
+    let text = match std::fs::read_to_string(&path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(error) => return Err(PlanError::Io { path, error }),
+    };
+    let bad = |what: &str| PlanError::Report {
+        path: path.clone(),
+        what: what.into(),
+    };
+    let v: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| bad(&format!("not JSON: {e}")))?;
+    let corner = |k: &str| -> Result<[f64; 3], PlanError> {
+        let a = v["plan"]["stock"][k]
+            .as_array()
+            .filter(|a| a.len() == 3)
+            .ok_or_else(|| bad(&format!("`{k}` must be three numbers")))?;
+        let mut out = [0.0; 3];
+        for (o, x) in out.iter_mut().zip(a) {
+            *o = x
+                .as_f64()
+                .ok_or_else(|| bad(&format!("`{k}` must be three numbers")))?;
+        }
+        Ok(out)
+    };
+    let stock = Stock::new(corner("min")?, corner("max")?).map_err(|e| bad(&e.to_string()))?;
+    Ok(Some(stock))
+}
+
 /// Plans the job, writes `job.nc` and `report.json`, and returns the stock for the check.
 pub fn plan_job(input: PlanInput) -> Result<Stock, PlanError> {
     let s = settings(&input)?;
@@ -100,4 +137,47 @@ pub fn plan_job(input: PlanInput) -> Result<Stock, PlanError> {
         program.summary.estimated_seconds
     );
     Ok(s.stock)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn planned_stock_reads_the_report_beside_the_program() {
+        let dir = tempfile::tempdir().unwrap();
+        let nc = dir.path().join(JOB_NC);
+        assert_eq!(
+            planned_stock(&nc).unwrap(),
+            None,
+            "no report: not planned by a job"
+        );
+        let report = dir.path().join(REPORT_JSON);
+        std::fs::write(
+            &report,
+            r#"{"plan":{"stock":{"min":[-10,-10,-9],"max":[0,0,-5]}}}"#,
+        )
+        .unwrap();
+        let s = planned_stock(&nc).unwrap().unwrap();
+        assert_eq!((s.min, s.max), ([-10.0, -10.0, -9.0], [0.0, 0.0, -5.0]));
+        for (text, field) in [
+            ("{", "not JSON"),
+            (r#"{"plan":{}}"#, "`min`"),
+            (
+                r#"{"plan":{"stock":{"min":[0,0,0],"max":[1,"a",1]}}}"#,
+                "`max`",
+            ),
+            (
+                r#"{"plan":{"stock":{"min":[0,0,0],"max":[1,1,-1]}}}"#,
+                "stock",
+            ),
+        ] {
+            std::fs::write(&report, text).unwrap();
+            let e = planned_stock(&nc).unwrap_err().to_string();
+            assert!(
+                e.contains("report.json") && e.contains("plan.stock") && e.contains(field),
+                "{text}: {e}"
+            );
+        }
+    }
 }

@@ -159,6 +159,13 @@ async fn stages(d: &Arc<Daemon>, id: u64) -> Result<(), Stop> {
         };
         stock = Some(blocking(move || planning::plan_job(input).map_err(|e| e.to_string())).await?);
     }
+    if let JobSource::Gcode { path } = &rec.source {
+        // A program from another job of this daemon (a resume) keeps that job's stock check.
+        let from_a_job = path.parent().and_then(Path::parent) == dir.parent();
+        if from_a_job {
+            stock = planning::planned_stock(path).map_err(|e| Stop::failed(e.to_string()))?;
+        }
+    }
     stage(d, id, Stage::Checking).await?;
     let nc = dir.join(JOB_NC);
     let from = rec.from_line;

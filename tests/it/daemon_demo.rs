@@ -21,7 +21,7 @@ use isomill::depthmap::DepthMap;
 use isomill::render::RenderStats;
 use isomill::volume::phantom::{build, PhantomKind, PhantomSpec};
 use isomill_sim::stock::StockBox;
-use isomill_sim::{Sim, SimConfig};
+use isomill_sim::{Sim, SimConfig, SimHandle};
 use tokio::sync::{mpsc, watch, Semaphore};
 
 use super::common::ServedDaemon;
@@ -53,10 +53,9 @@ const JOB: &str = "name = \"sphere top\"\nvolume = \"sphere.nrrd\"\ntool = \"bal
     [render]\niso = 0.0\npixel_mm = 0.05\nsize = [121, 121]\n\
     [placement]\nstock_mm = [6, 6, 4]\n[toolpath]\nstepover_mm = 0.25\n";
 
-#[test]
-fn render_job_through_the_daemon_cuts_its_depth_map() {
-    let dir = tempfile::tempdir().unwrap();
-    let root = dir.path();
+/// The sphere phantom in `root/in`, a sim (with `faults`) whose stock is the block the daemon
+/// places the job in, and a daemon on it.
+fn sphere_job_rig(root: &Path, faults: &str) -> (Settings, SimHandle, ServedDaemon) {
     let mut s = settings(root, &root.join("mill"), TOOLS);
     let p = build(&PhantomSpec {
         kind: PhantomKind::Sphere,
@@ -78,6 +77,7 @@ fn render_job_through_the_daemon_cuts_its_depth_map() {
     });
     cfg.machine.cell = CELL;
     cfg.machine.tool = "ball:3".parse().unwrap();
+    cfg.machine.faults = faults.parse().unwrap();
     let sim = {
         let _g = PTY.lock().unwrap_or_else(|e| e.into_inner());
         Sim::spawn(cfg).unwrap().0
@@ -87,6 +87,15 @@ fn render_job_through_the_daemon_cuts_its_depth_map() {
     let d = ServedDaemon::start(s.clone(), move || -> Arc<dyn MillLink> {
         Arc::new(SerialLink::spawn(serial, machine, timing))
     });
+    (s, sim, d)
+}
+
+#[test]
+fn render_job_through_the_daemon_cuts_its_depth_map() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path();
+    let (s, sim, d) = sphere_job_rig(root, "");
+    let placement: PlacementSpec = toml::from_str("stock_mm = [6, 6, 4]").unwrap();
     let mut c = d.client();
     wait_idle(&mut c);
     let mut sub = d.client();
@@ -295,6 +304,70 @@ fn watch(d: &ServedDaemon, gate: &Semaphore, json: bool) -> (Vec<String>, bool) 
     lines.extend(out.map(Result::unwrap));
     let ok = child.wait().unwrap().success();
     (lines, ok)
+}
+
+/// A render job that failed mid-cut resumes as a G-code job of the daemon, and keeps the
+/// render job's stock check: with the stock in its report moved out from under the program,
+/// the resume is refused before any motion; as planned, it finishes the cut.
+#[test]
+fn a_resumed_render_job_is_checked_against_its_stock() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path();
+    let (_s, sim, d) = sphere_job_rig(root, "error@300=20");
+    let mut c = d.client();
+    wait_idle(&mut c);
+    let mut sub = d.client();
+    sub.request(&Request::Subscribe).unwrap();
+    let r = c
+        .request(&Request::Submit {
+            job_toml: Some(JOB.into()),
+            gcode: None,
+            base_dir: Some(root.join("in")),
+            name: None,
+        })
+        .unwrap();
+    let id = r["job"]["id"].as_u64().unwrap();
+    let (_, end) = follow(&mut sub, id);
+    assert_eq!(end.stage, Stage::Failed, "{:?}", end.reason);
+    let report_path = root.join(format!("data/jobs/{id:06}/report.json"));
+    let planned = std::fs::read_to_string(&report_path).unwrap();
+
+    // The stock moved 50 mm aside: every cutting move now leaves it.
+    let mut v: serde_json::Value = serde_json::from_str(&planned).unwrap();
+    for k in ["min", "max"] {
+        let x = v["plan"]["stock"][k][0].as_f64().unwrap();
+        v["plan"]["stock"][k][0] = serde_json::json!(x - 50.0);
+    }
+    std::fs::write(&report_path, v.to_string()).unwrap();
+    let resume = |c: &mut Client, sub: &mut Client| {
+        wait_idle(c);
+        let r = c
+            .request(&Request::ResumeJob {
+                id,
+                from_line: None,
+            })
+            .unwrap();
+        let rid = r["job"]["id"].as_u64().expect("resumed");
+        c.request(&Request::ResumeQueue).unwrap();
+        follow(sub, rid).1
+    };
+    let refused = resume(&mut c, &mut sub);
+    assert_eq!(refused.stage, Stage::Failed);
+    let reason = refused.reason.unwrap();
+    assert!(reason.contains("stock"), "{reason}");
+    assert_eq!(
+        refused.acked_line, refused.from_line,
+        "nothing was streamed"
+    );
+
+    std::fs::write(&report_path, planned).unwrap();
+    let again = resume(&mut c, &mut sub);
+    assert_eq!(again.stage, Stage::Done, "{:?}", again.reason);
+    assert_eq!(Some(again.executed_line), again.total_lines);
+    let stats = sim.stats().unwrap();
+    assert_eq!(stats.crashes, 0, "{:?}", stats.first_crash);
+    d.stop();
+    sim.stop().unwrap();
 }
 
 #[test]
