@@ -474,6 +474,16 @@ impl Task {
                     self.streaming.store(false, Ordering::SeqCst);
                     outstanding = false;
                     if let Err(e) = end {
+                        // Whatever broke the link (a failed write as much as a failed read),
+                        // the job is interrupted, not failed: it may be resumed. A stream
+                        // that already said so has dropped nothing, and a second report to a
+                        // runner that has moved on goes nowhere.
+                        let _ = events
+                            .send(StreamEvent::LinkLost {
+                                line: None,
+                                reason: format!("the link failed during the job: {e}"),
+                            })
+                            .await;
                         return Some(e);
                     }
                 }
