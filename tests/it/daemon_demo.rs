@@ -13,6 +13,7 @@ use isomill::daemon::background::Background;
 use isomill::daemon::client::Client;
 use isomill::daemon::config::{self, Settings};
 use isomill::daemon::job::{PlacementSpec, Stage, ToolpathSpec};
+use isomill::daemon::journal::JobRecord;
 use isomill::daemon::link::NoMill;
 use isomill::daemon::link::{LinkError, MillCommand, MillLink, MillStatus, Program, StreamEvent};
 use isomill::daemon::planning::{self, PlanInput};
@@ -90,15 +91,13 @@ fn sphere_job_rig(root: &Path, faults: &str) -> (Settings, SimHandle, ServedDaem
     (s, sim, d)
 }
 
-#[test]
-fn render_job_through_the_daemon_cuts_its_depth_map() {
-    let dir = tempfile::tempdir().unwrap();
-    let root = dir.path();
-    let (s, sim, d) = sphere_job_rig(root, "");
-    let placement: PlacementSpec = toml::from_str("stock_mm = [6, 6, 4]").unwrap();
-    let mut c = d.client();
-    wait_idle(&mut c);
-    let mut sub = d.client();
+/// Submits [`JOB`] once the mill is Idle and follows it to its end (id, stages, record).
+fn submit_sphere_job(
+    c: &mut Client,
+    sub: &mut Client,
+    root: &Path,
+) -> (u64, Vec<Stage>, JobRecord) {
+    wait_idle(c);
     sub.request(&Request::Subscribe).unwrap();
     let r = c
         .request(&Request::Submit {
@@ -109,7 +108,18 @@ fn render_job_through_the_daemon_cuts_its_depth_map() {
         })
         .unwrap();
     let id = r["job"]["id"].as_u64().unwrap();
-    let (stages, end) = follow(&mut sub, id);
+    let (stages, end) = follow(sub, id);
+    (id, stages, end)
+}
+
+#[test]
+fn render_job_through_the_daemon_cuts_its_depth_map() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path();
+    let (s, sim, d) = sphere_job_rig(root, "");
+    let placement: PlacementSpec = toml::from_str("stock_mm = [6, 6, 4]").unwrap();
+    let (mut c, mut sub) = (d.client(), d.client());
+    let (id, stages, end) = submit_sphere_job(&mut c, &mut sub, root);
     assert_eq!(end.stage, Stage::Done, "{:?}", end.reason);
     use Stage::*;
     assert_eq!(
@@ -314,20 +324,8 @@ fn a_resumed_render_job_is_checked_against_its_stock() {
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path();
     let (_s, sim, d) = sphere_job_rig(root, "error@300=20");
-    let mut c = d.client();
-    wait_idle(&mut c);
-    let mut sub = d.client();
-    sub.request(&Request::Subscribe).unwrap();
-    let r = c
-        .request(&Request::Submit {
-            job_toml: Some(JOB.into()),
-            gcode: None,
-            base_dir: Some(root.join("in")),
-            name: None,
-        })
-        .unwrap();
-    let id = r["job"]["id"].as_u64().unwrap();
-    let (_, end) = follow(&mut sub, id);
+    let (mut c, mut sub) = (d.client(), d.client());
+    let (id, _, end) = submit_sphere_job(&mut c, &mut sub, root);
     assert_eq!(end.stage, Stage::Failed, "{:?}", end.reason);
     let report_path = root.join(format!("data/jobs/{id:06}/report.json"));
     let planned = std::fs::read_to_string(&report_path).unwrap();
