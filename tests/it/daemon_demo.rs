@@ -83,7 +83,10 @@ fn sphere_job_rig(root: &Path, faults: &str) -> (Settings, SimHandle, ServedDaem
         let _g = PTY.lock().unwrap_or_else(|e| e.into_inner());
         Sim::spawn(cfg).unwrap().0
     };
+    // The sim runs as fast as it can and may answer late on a busy machine: these tests are
+    // about the cut, not about detecting a dead link.
     s.timing.watchdog = Duration::from_secs(30);
+    s.timing.dead_after_polls = 200;
     let (serial, machine, timing) = (s.serial.clone(), s.machine.clone(), s.timing.clone());
     let d = ServedDaemon::start(s.clone(), move || -> Arc<dyn MillLink> {
         Arc::new(SerialLink::spawn(serial, machine, timing))
