@@ -278,16 +278,7 @@ fn job_in_flight(d: &ServedDaemon, root: &Path) -> u64 {
     std::fs::write(&nc, text).unwrap();
     let mut sub = d.client();
     sub.request(&Request::Subscribe).unwrap();
-    let r = d
-        .client()
-        .request(&Request::Submit {
-            job_toml: None,
-            gcode: Some(nc),
-            base_dir: None,
-            name: None,
-        })
-        .unwrap();
-    let id = r["job"]["id"].as_u64().unwrap();
+    let id = crate::common::submit_gcode(&mut d.client(), nc);
     loop {
         if let Some(Event::Job { job }) = sub.next_event().unwrap() {
             if job.id == id && job.stage == Stage::Streaming && job.acked_line > 0 {

@@ -183,15 +183,7 @@ fn run_job(root: &Path, grbl: &FakeGrbl, lines: usize) -> JobRecord {
     sub.set_timeout(Some(Duration::from_secs(60))).unwrap();
     sub.request(&Request::Subscribe).unwrap();
     let mut c = Client::unix(&socket).unwrap();
-    let r = c
-        .request(&Request::Submit {
-            job_toml: None,
-            gcode: Some(nc),
-            base_dir: None,
-            name: None,
-        })
-        .unwrap();
-    let id = r["job"]["id"].as_u64().unwrap();
+    let id = crate::common::submit_gcode(&mut c, nc);
     let end = loop {
         if let Some(Event::Job { job }) = sub.next_event().unwrap() {
             if job.id == id && job.stage.is_terminal() {

@@ -92,16 +92,7 @@ impl Running {
         self.wait_idle();
         let mut sub = self.client();
         sub.request(&Request::Subscribe).unwrap();
-        let r = self
-            .client()
-            .request(&Request::Submit {
-                job_toml: None,
-                gcode: Some(nc),
-                base_dir: None,
-                name: None,
-            })
-            .unwrap();
-        let id = r["job"]["id"].as_u64().expect("submitted");
+        let id = crate::common::submit_gcode(&mut self.client(), nc);
         follow(&mut sub, id)
     }
 }

@@ -88,3 +88,17 @@ pub fn follow(
         }
     }
 }
+
+/// Submits the G-code file `nc` as a job; returns its id.
+pub fn submit_gcode(c: &mut isomill::daemon::client::Client, nc: PathBuf) -> u64 {
+    use isomill::daemon::api::Request;
+    let r = c
+        .request(&Request::Submit {
+            job_toml: None,
+            gcode: Some(nc),
+            base_dir: None,
+            name: None,
+        })
+        .unwrap();
+    r["job"]["id"].as_u64().expect("submitted")
+}
