@@ -95,6 +95,7 @@ pub fn sim_config(o: &ServeOptions) -> Result<SimConfig, AppError> {
             Some(s) => s.parse::<FaultSpec>()?,
             None => FaultSpec::default(),
         },
+        ..MachineConfig::default()
     };
     Ok(SimConfig {
         link: o.link.clone(),

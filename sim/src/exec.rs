@@ -73,6 +73,28 @@ pub fn arc_points(
     pts
 }
 
+/// Where an `M7` word starts in pre-parsed text (uppercase, no spaces), if any.
+fn m7_word(text: &str) -> Option<usize> {
+    let b = text.as_bytes();
+    let mut i = 0;
+    while i < b.len() {
+        if b[i] == b'M' {
+            let start = i + 1;
+            let mut j = start;
+            while j < b.len() && (b[j].is_ascii_digit() || b[j] == b'.') {
+                j += 1;
+            }
+            if text[start..j].parse::<f64>().ok() == Some(7.0) {
+                return Some(i);
+            }
+            i = j.max(i + 1);
+        } else {
+            i += 1;
+        }
+    }
+    None
+}
+
 fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
 }
@@ -85,6 +107,14 @@ impl Machine {
 
     /// Parse, validate and execute one G-code line (pre-parsed text).
     pub(crate) fn exec_gcode_text(&mut self, text: &str) -> Outcome {
+        if !self.options.mist() {
+            if let Some(at) = m7_word(text) {
+                // A build without mist coolant fails on the word itself (error:20), after
+                // whatever the words before it fail with.
+                parse_preparsed(&text[..at]).map_err(|e| e.code())?;
+                return Err(20);
+            }
+        }
         let block = parse_preparsed(text).map_err(|e| e.code())?;
         let v = block
             .validate(&self.modal, &self.offsets, self.parser_pos)
@@ -122,6 +152,8 @@ impl Machine {
         let coolant_change = vb.modal.coolant != old.coolant;
         if (spindle_change || coolant_change) && !check {
             steps.push_back(Step::Sync);
+            // `spindle_set_state` / `coolant_set_state`: `Ov:` and `A:` in the next report.
+            self.counters.ovr = 0;
         }
         self.modal = vb.modal;
         self.update_rpm();
@@ -133,11 +165,33 @@ impl Machine {
                 });
             }
         }
+        // GRBL's default build empties the planner before an offset changes
+        // (`FORCE_BUFFER_SYNC_DURING_WCO_CHANGE`) and before an EEPROM write
+        // (`FORCE_BUFFER_SYNC_DURING_EEPROM_WRITE`): such a line answers once motion is over.
+        let wco_change = vb.modal.wcs != old.wcs
+            || vb.modal.tool_length_offset != old.tool_length_offset
+            || matches!(
+                vb.action,
+                Some(Action::SetCoordinateOffset { .. } | Action::ResetCoordinateOffset)
+            )
+            || matches!(vb.action, Some(Action::SetCoordinateData { index, .. })
+                if index == usize::from(vb.modal.wcs));
+        let eeprom = matches!(
+            vb.action,
+            Some(Action::SetCoordinateData { .. } | Action::SetHome { .. })
+        );
+        if !check
+            && ((wco_change && self.options.sync_wco()) || (eeprom && self.options.sync_eeprom()))
+        {
+            steps.push_back(Step::Sync);
+        }
+        if eeprom {
+            steps.push_back(Step::Eeprom { until: None });
+        }
         if vb.modal.wcs != old.wcs || vb.modal.tool_length_offset != old.tool_length_offset {
             self.wco_changed();
         }
         let mut moves: VecDeque<PendingMove> = VecDeque::new();
-        let mut eeprom = false;
         let rapid = |t: [f64; 3]| PendingMove {
             target: t,
             kind: MotionKind::Rapid,
@@ -146,7 +200,6 @@ impl Machine {
         };
         match vb.action {
             Some(Action::SetCoordinateData { index, values }) => {
-                eeprom = true;
                 self.offsets.wcs[index] = values;
                 if index == usize::from(self.modal.wcs) {
                     self.wco_changed();
@@ -159,13 +212,10 @@ impl Machine {
                 moves.push_back(rapid(target));
                 self.parser_pos = target;
             }
-            Some(Action::SetHome { slot }) => {
-                eeprom = true;
-                match slot {
-                    HomeSlot::G28 => self.offsets.g28 = self.parser_pos,
-                    HomeSlot::G30 => self.offsets.g30 = self.parser_pos,
-                }
-            }
+            Some(Action::SetHome { slot }) => match slot {
+                HomeSlot::G28 => self.offsets.g28 = self.parser_pos,
+                HomeSlot::G30 => self.offsets.g30 = self.parser_pos,
+            },
             Some(Action::SetCoordinateOffset { offset }) => {
                 self.offsets.g92 = offset;
                 self.wco_changed();
@@ -236,6 +286,7 @@ impl Machine {
                     vb.feed_rate
                 };
                 steps.push_back(Step::Sync);
+                steps.push_back(Step::ProbeStart);
                 steps.push_back(Step::Moves(
                     [PendingMove {
                         target,
@@ -274,10 +325,6 @@ impl Machine {
                 steps.push_back(Step::Message(report::msg("Pgm End")));
             }
             _ => {}
-        }
-        if eeprom {
-            self.eeprom_until = self.now + EEPROM_WRITE_S;
-            steps.push_front(Step::Until(self.eeprom_until));
         }
         if !steps.is_empty() {
             self.pending = Some(Pending {
@@ -371,7 +418,10 @@ impl Machine {
             SystemCommand::PrintBuildInfo => {
                 let l = format!("[VER:{}:{}]", report::VERSION, self.build_info);
                 self.push_line(&l);
-                self.push_line(report::OPTIONS);
+                let l = self
+                    .options
+                    .report_line(crate::planner::PLANNER_BLOCKS, crate::link::RX_BUFFER_SIZE);
+                self.push_line(&l);
             }
             SystemCommand::SetBuildInfo(s) => {
                 self.build_info = s;
@@ -425,15 +475,19 @@ impl Machine {
         Ok(())
     }
 
-    /// Interrupts off while EEPROM is written: the `ok` waits, arriving bytes are lost.
+    /// An EEPROM write once the planner is empty (a `$N` line may have queued motion):
+    /// interrupts off while it is written, the `ok` waits, arriving bytes are lost.
     fn eeprom_write(&mut self) {
-        self.eeprom_until = self.now + EEPROM_WRITE_S;
-        let until = Step::Until(self.eeprom_until);
+        let mut steps = Vec::new();
+        if self.options.sync_eeprom() {
+            steps.push(Step::Sync);
+        }
+        steps.push(Step::Eeprom { until: None });
         match &mut self.pending {
-            Some(p) => p.steps.push_front(until),
+            Some(p) => p.steps.extend(steps),
             None => {
                 self.pending = Some(Pending {
-                    steps: [until].into(),
+                    steps: steps.into(),
                     response: None,
                 })
             }
@@ -445,9 +499,14 @@ impl Machine {
         let v = block
             .validate(&self.modal, &self.offsets, self.parser_pos)
             .map_err(|e| e.code())?;
-        let Validated::Jog(j) = v else {
+        let Validated::Jog(mut j) = v else {
             return Err(16);
         };
+        if !block.has_axis_words() {
+            // GRBL's jog target is the block's zero-initialised target unless an axis
+            // word fills it in: a jog without one goes to machine zero.
+            j.target = [0.0; 3];
+        }
         if self.settings.soft_limits() && self.outside_travel(j.target) {
             return Err(15);
         }

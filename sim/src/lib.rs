@@ -9,12 +9,15 @@
 pub mod app;
 pub mod clock;
 pub mod cut;
+pub mod door;
 pub mod exec;
 pub mod faults;
 pub mod fsutil;
 pub mod link;
 pub mod machine;
+pub mod options;
 pub mod pending;
+pub mod pins;
 pub mod planner;
 pub mod pty;
 pub mod realtime;
@@ -27,5 +30,7 @@ pub mod stock;
 pub mod tool;
 pub mod verify;
 
-pub use machine::{Machine, MachineConfig, State};
+pub use machine::{Machine, MachineConfig, State, DEFAULT_BLOCK_TIME_S};
+pub use options::BuildOptions;
+pub use pins::Pins;
 pub use server::{Sim, SimConfig, SimError, SimHandle};

@@ -13,9 +13,21 @@ use isomill_protocol::{LineAssembler, ModalState, Offsets};
 use crate::cut::{CutStats, Cutter};
 use crate::faults::{FaultEvent, FaultSpec, Faults, LineFault};
 use crate::link::RxBuffer;
+use crate::options::BuildOptions;
 pub(crate) use crate::pending::{Pending, PendingMove, Step};
+use crate::pins::Pins;
 use crate::planner::{Piece, Planner};
 pub use crate::realtime::rt;
+
+/// GRBL's time to parse and plan a line on a 16 MHz AVR (3 to 5 ms), seconds.
+pub const DEFAULT_BLOCK_TIME_S: f64 = 0.004;
+/// GRBL's stepper segment: `1/ACCELERATION_TICKS_PER_SECOND` (100 per second).
+pub const SEGMENT_S: f64 = 0.01;
+/// Prepared segments queued behind the executing one (`SEGMENT_BUFFER_SIZE` 6, one slot
+/// always free).
+pub const QUEUED_SEGMENTS: usize = 4;
+/// How long the real firmware is silent after `ALARM:3` before it re-initialises.
+pub const ABORT_PAUSE_S: f64 = 0.5;
 use crate::report::{self, RefreshCounters};
 use crate::settings::Settings;
 use crate::stock::{HeightField, StockBox};
@@ -33,6 +45,9 @@ pub enum State {
     Alarm,
     Check,
     Sleep,
+    /// Safety door: stopping (`Door:2`), stopped with the door open (`Door:1`) or closed
+    /// (`Door:0`), restoring the spindle and coolant (`Door:3`).
+    Door,
 }
 
 /// What the server must do for the mill (faults that act on the port).
@@ -51,6 +66,14 @@ pub struct MachineConfig {
     /// Height-field cell size, mm.
     pub cell: f64,
     pub faults: FaultSpec,
+    /// The build's `$I` options (GRBL's default build: `V`).
+    pub options: BuildOptions,
+    /// The switches wired to the mill (all open by default).
+    pub pins: Pins,
+    /// GRBL's time to parse and plan one G-code line on the AVR, seconds; `None` is
+    /// [`DEFAULT_BLOCK_TIME_S`] on the pseudo-terminal at a real clock and nothing in fast
+    /// mode or in memory (where only motion takes time).
+    pub block_time: Option<f64>,
 }
 
 impl Default for MachineConfig {
@@ -61,6 +84,9 @@ impl Default for MachineConfig {
             stock: None,
             cell: 0.05,
             faults: FaultSpec::default(),
+            options: BuildOptions::default(),
+            pins: Pins::default(),
+            block_time: None,
         }
     }
 }
@@ -108,6 +134,24 @@ pub struct Machine {
     pub(crate) soft_limit_pending: bool,
     /// What a `$C` / `$RST` / `$SLP` does after its `ok`.
     pub(crate) after_response: Option<crate::exec::AfterResponse>,
+    pub(crate) options: BuildOptions,
+    pub(crate) pins: Pins,
+    /// Seconds the main loop spends on each G-code line.
+    pub(crate) block_time: f64,
+    /// A hold or cancel waiting for the stepper's prepared segments to run out.
+    pub(crate) hold_at: Option<f64>,
+    /// When the stepper last started from rest (its 10 ms segments count from there).
+    pub(crate) cycle_t0: f64,
+    /// After `ALARM:3`: the firmware re-initialises then; bytes arriving before are lost.
+    pub(crate) abort_until: Option<f64>,
+    /// Bytes lost while the firmware re-initialised after an abort.
+    pub(crate) abort_lost: u64,
+    /// A suspend (safety door) has switched the spindle and coolant off.
+    pub(crate) suspend_off: bool,
+    /// The door was opened during a jog: the door state follows the cancel.
+    pub(crate) door_after_jog: bool,
+    /// The spindle and coolant restore after a door: resume then.
+    pub(crate) door_restore_until: Option<f64>,
 }
 
 impl Machine {
@@ -155,6 +199,16 @@ impl Machine {
             soft_limit_pending: false,
             eeprom_until: f64::NEG_INFINITY,
             eeprom_lost: 0,
+            options: cfg.options,
+            pins: cfg.pins,
+            block_time: cfg.block_time.unwrap_or(0.0).max(0.0),
+            hold_at: None,
+            cycle_t0: 0.0,
+            abort_until: None,
+            abort_lost: 0,
+            suspend_off: false,
+            door_after_jog: false,
+            door_restore_until: None,
         };
         m.boot();
         m
@@ -168,6 +222,9 @@ impl Machine {
             self.push_line(&report::msg("'$H'|'$X' to unlock"));
         } else {
             self.state = State::Idle;
+            if self.door_ajar() {
+                self.door_event();
+            }
             for i in 0..2 {
                 let line = self.startup[i].clone();
                 if !line.is_empty() {
@@ -238,6 +295,11 @@ impl Machine {
             self.stalled = None;
         }
         for &b in bytes {
+            if self.abort_until.is_some() {
+                // The firmware is re-initialising: its buffers and flags are cleared then.
+                self.abort_lost += 1;
+                continue;
+            }
             if self.now < self.eeprom_until {
                 // The receive interrupt is blocked while EEPROM is written.
                 self.eeprom_lost += 1;
@@ -269,9 +331,14 @@ impl Machine {
     pub fn soft_reset(&mut self) {
         let moving = match self.state {
             State::Run | State::Jog | State::Home => true,
-            State::Hold => self.planner.speed() > 0.0,
+            State::Hold | State::Door => self.planner.speed() > 0.0,
             _ => false,
         };
+        self.abort_until = None;
+        self.hold_at = None;
+        self.door_after_jog = false;
+        self.door_restore_until = None;
+        self.suspend_off = false;
         if let Some(p) = self.planner.flush() {
             self.cut(&p);
         }
@@ -286,11 +353,10 @@ impl Machine {
             self.push_line(&format!("ALARM:{alarm}"));
             self.state = State::Alarm;
         }
-        if self.state == State::Check || self.state == State::Hold {
+        if matches!(self.state, State::Check | State::Hold | State::Door) {
             self.state = State::Idle;
         }
-        let pos = self.planner.position();
-        self.parser_pos = pos;
+        self.parser_pos = self.step_position();
         self.modal = ModalState::default();
         self.offsets.g92 = [0.0; 3];
         self.planner.feed_ovr = 100;
@@ -299,7 +365,66 @@ impl Machine {
         self.spindle_stopped = false;
         self.rpm = 0.0;
         self.counters = RefreshCounters::default();
+        if moving {
+            self.abort_until = Some(self.now + ABORT_PAUSE_S);
+        } else {
+            self.boot();
+        }
+    }
+
+    /// The end of the pause after an abort: buffers cleared, banner.
+    fn finish_abort(&mut self) {
+        self.abort_until = None;
+        self.rx.clear();
+        self.asm.reset();
+        self.status_requested = false;
         self.boot();
+    }
+
+    /// Stop the motion as GRBL's stepper does: the segments already prepared (the one
+    /// executing and [`QUEUED_SEGMENTS`] more of [`SEGMENT_S`]) run as planned, the
+    /// deceleration starts after them.
+    pub(crate) fn begin_stop(&mut self) {
+        if self.planner.stopped() {
+            self.planner.start_hold();
+            return;
+        }
+        let into = (self.now - self.cycle_t0).rem_euclid(SEGMENT_S);
+        let at = self.now + (SEGMENT_S - into) + QUEUED_SEGMENTS as f64 * SEGMENT_S;
+        self.hold_at = Some(self.hold_at.map_or(at, |h: f64| h.min(at)));
+    }
+
+    /// Timed transitions due by now: a deferred stop, the end of an abort pause, the end
+    /// of a door restore.
+    fn fire_timers(&mut self) {
+        if self.hold_at.is_some_and(|t| t <= self.now + 1e-12) {
+            self.hold_at = None;
+            if !self.planner.is_empty() {
+                self.planner.start_hold();
+            }
+        }
+        if self.abort_until.is_some_and(|t| t <= self.now + 1e-12) {
+            self.finish_abort();
+        }
+        if self
+            .door_restore_until
+            .is_some_and(|t| t <= self.now + 1e-12)
+        {
+            self.finish_door_restore();
+        }
+    }
+
+    /// The machine position in whole steps (`$100…$102`), as GRBL counts and reports it.
+    pub fn step_position(&self) -> [f64; 3] {
+        let p = self.planner.position();
+        [0, 1, 2].map(|i| {
+            let k = self.settings.steps_per_mm(i);
+            if k > 0.0 {
+                (p[i] * k).round() / k + 0.0
+            } else {
+                p[i]
+            }
+        })
     }
 
     /// A soft-limit violation: like GRBL, a running cycle first decelerates to a stop
@@ -311,7 +436,7 @@ impl Machine {
             self.raise_alarm(2);
         } else {
             self.soft_limit_pending = true;
-            self.planner.start_hold();
+            self.begin_stop();
         }
     }
 
@@ -333,8 +458,9 @@ impl Machine {
         if let Some(p) = self.planner.flush() {
             self.cut(&p);
         }
+        self.hold_at = None;
         self.pending = None;
-        self.parser_pos = self.planner.position();
+        self.parser_pos = self.step_position();
         self.state = State::Alarm;
         self.push_line(&format!("ALARM:{code}"));
         if code == 1 || code == 2 {
@@ -354,6 +480,8 @@ impl Machine {
     /// Run motion and the main loop up to simulated time `now`.
     pub fn advance(&mut self, now: f64) {
         if now.partial_cmp(&self.now) != Some(std::cmp::Ordering::Greater) {
+            self.fire_timers();
+            self.update_motion_state();
             self.main_loop();
             self.flush_status();
             return;
@@ -361,6 +489,7 @@ impl Machine {
         let mut guard = 0u32;
         while self.now < now && guard < 1_000_000 {
             guard += 1;
+            self.fire_timers();
             for n in self.faults.timed_alarms(self.now, self.lines) {
                 self.raise_alarm(n);
             }
@@ -371,9 +500,9 @@ impl Machine {
                     horizon = horizon.min(t);
                 }
             }
-            if let Some(Pending { steps, .. }) = &self.pending {
-                if let Some(Step::Dwell { until: Some(u), .. } | Step::Until(u)) = steps.front() {
-                    horizon = horizon.min(*u);
+            for t in self.timers() {
+                if t > self.now {
+                    horizon = horizon.min(t);
                 }
             }
             let mut dt = horizon - self.now;
@@ -407,8 +536,30 @@ impl Machine {
             self.update_motion_state();
         }
         self.now = self.now.max(now);
+        self.fire_timers();
+        self.update_motion_state();
         self.main_loop();
         self.flush_status();
+    }
+
+    /// Times at which something is due without new input (besides motion).
+    fn timers(&self) -> impl Iterator<Item = f64> + '_ {
+        let step = self.pending.as_ref().and_then(|p| match p.steps.front() {
+            Some(
+                Step::Dwell { until: Some(u), .. }
+                | Step::Until(u)
+                | Step::Eeprom { until: Some(u) },
+            ) => Some(*u),
+            _ => None,
+        });
+        [
+            step,
+            self.hold_at,
+            self.abort_until,
+            self.door_restore_until,
+        ]
+        .into_iter()
+        .flatten()
     }
 
     /// States that follow from motion: Run→Idle, hold completion, jog cancel.
@@ -419,16 +570,22 @@ impl Machine {
             self.critical = false;
             self.raise_alarm(2);
         }
-        if self.jog_cancel && stopped {
+        if self.jog_cancel && stopped && self.hold_at.is_none() {
             self.jog_cancel = false;
             if let Some(p) = self.planner.flush() {
                 self.cut(&p);
             }
-            self.parser_pos = self.planner.position();
+            self.parser_pos = self.step_position();
             // A jog line still waiting for a block is dropped with the jog.
             if self.state == State::Jog {
                 self.state = State::Idle;
             }
+            if std::mem::take(&mut self.door_after_jog) {
+                self.state = State::Door;
+            }
+        }
+        if self.state == State::Door && stopped && self.hold_at.is_none() {
+            self.door_stopped();
         }
         match self.state {
             State::Run if self.planner.is_empty() => self.state = State::Idle,
@@ -464,7 +621,11 @@ impl Machine {
             if guard > 100_000 {
                 break;
             }
-            if self.critical || self.state == State::Sleep {
+            // A hold or door suspends the main loop; so does the pause after an abort.
+            if self.critical
+                || matches!(self.state, State::Sleep | State::Hold | State::Door)
+                || self.abort_until.is_some()
+            {
                 return;
             }
             if self.stalled.is_some() {
@@ -529,6 +690,23 @@ impl Machine {
             Err(c) => format!("error:{c}"),
         };
         let response = (!withhold).then_some(response);
+        let gcode = !line.overflow
+            && !line.text.is_empty()
+            && (!line.text.starts_with('$') || line.text.starts_with("$J="));
+        if gcode && self.block_time > 0.0 {
+            // The AVR's parse and plan time: the answer and the line's motion wait for it,
+            // and the RX buffer fills meanwhile.
+            let until = Step::Until(self.now + self.block_time);
+            match &mut self.pending {
+                Some(p) => p.steps.push_front(until),
+                None => {
+                    self.pending = Some(Pending {
+                        steps: [until].into(),
+                        response: None,
+                    })
+                }
+            }
+        }
         match &mut self.pending {
             Some(p) => p.response = response,
             None => {
@@ -551,6 +729,37 @@ impl Machine {
     }
 
     // ---- accessors ----
+
+    /// Set the switches at `now`: a door opening acts like 0x84 (builds with `+`), a limit
+    /// switch closing with `$21` on is a hard limit (ALARM:1).
+    pub fn set_pins(&mut self, pins: Pins, now: f64) {
+        self.advance(now);
+        let old = self.pins;
+        self.pins = pins;
+        if self.options.door_pin() && pins.door_open && !old.door_open {
+            self.door_event();
+        }
+        let inv = self.settings.get(5).unwrap_or(0.0) != 0.0;
+        let newly = pins.limits_triggered(inv) & !old.limits_triggered(inv);
+        if self.settings.hard_limits() && newly != 0 && self.state != State::Alarm {
+            self.raise_alarm(1);
+        }
+        self.main_loop();
+        self.flush_status();
+    }
+
+    /// The switches as set.
+    pub fn pins(&self) -> Pins {
+        self.pins
+    }
+    /// The build options.
+    pub fn options(&self) -> &BuildOptions {
+        &self.options
+    }
+    /// Bytes lost while the firmware re-initialised after an abort (`ALARM:3`).
+    pub fn abort_lost(&self) -> u64 {
+        self.abort_lost
+    }
 
     /// Present simulated time.
     pub fn now(&self) -> f64 {
@@ -627,9 +836,9 @@ impl Machine {
                 take(self.now + d);
             }
         }
-        if let Some(Pending { steps, .. }) = &self.pending {
-            if let Some(Step::Dwell { until: Some(u), .. } | Step::Until(u)) = steps.front() {
-                take(*u);
+        for u in self.timers() {
+            if u > self.now {
+                take(u);
             }
         }
         if let Some(&(at, _)) = self.out.front() {

@@ -14,10 +14,14 @@ pub(crate) enum Step {
     Sync,
     /// Wait `seconds` (armed when reached).
     Dwell { seconds: f64, until: Option<f64> },
-    /// Wait until this time (an EEPROM write in progress), without waiting for motion.
+    /// Wait until this time (the line's processing time), without waiting for motion.
     Until(f64),
+    /// Write EEPROM: interrupts are off from when this step is reached until `until`.
+    Eeprom { until: Option<f64> },
     /// Queue straight moves as planner blocks free up.
     Moves(VecDeque<PendingMove>),
+    /// A probe cycle starts (the planner is empty): a probe already triggered is ALARM:4.
+    ProbeStart,
     /// A probing move has been queued; resolve it when motion ends.
     Probe { no_error: bool },
     /// M0: hold until cycle start.
@@ -57,6 +61,8 @@ impl Machine {
             Pause,
             Home([f64; 3]),
             Message(String),
+            Eeprom(f64),
+            ProbeStart,
         }
         let mut guard = 0u32;
         loop {
@@ -67,7 +73,7 @@ impl Machine {
             let Some(p) = &mut self.pending else {
                 return;
             };
-            let busy = !self.planner.is_empty() || self.state == State::Hold;
+            let busy = !self.planner.is_empty() || matches!(self.state, State::Hold | State::Door);
             let act = match p.steps.front_mut() {
                 None => Act::Respond,
                 Some(Step::Sync) => {
@@ -102,6 +108,15 @@ impl Machine {
                         Act::Pop
                     }
                 }
+                Some(Step::Eeprom { until }) => match until {
+                    None => {
+                        let t = self.now + crate::exec::EEPROM_WRITE_S;
+                        *until = Some(t);
+                        Act::Eeprom(t)
+                    }
+                    Some(t) if *t > self.now => Act::Wait,
+                    Some(_) => Act::Pop,
+                },
                 Some(Step::Moves(moves)) => match moves.front().copied() {
                     None => Act::Pop,
                     Some(_) if self.planner.is_full() && self.state != State::Check => Act::Wait,
@@ -110,6 +125,13 @@ impl Machine {
                         Act::Move(mv)
                     }
                 },
+                Some(Step::ProbeStart) => {
+                    if self.planner.is_empty() {
+                        Act::ProbeStart
+                    } else {
+                        Act::Wait
+                    }
+                }
                 Some(Step::Probe { no_error }) => {
                     if self.planner.is_empty() {
                         Act::Probe(*no_error)
@@ -144,6 +166,10 @@ impl Machine {
             };
             match act {
                 Act::Wait => return,
+                Act::Eeprom(t) => {
+                    self.eeprom_until = t;
+                    return;
+                }
                 Act::Pop => self.pop_step(),
                 Act::Respond => {
                     let resp = self.pending.take().and_then(|p| p.response);
@@ -157,8 +183,12 @@ impl Machine {
                         continue;
                     }
                     let rpm = self.rpm;
+                    let was_stopped = self.planner.stopped();
                     self.planner
                         .push(mv.target, mv.kind, mv.feed, rpm, mv.line, &self.settings);
+                    if was_stopped && !self.planner.stopped() {
+                        self.cycle_t0 = self.now;
+                    }
                     match mv.kind {
                         MotionKind::Jog => {
                             if self.state == State::Idle {
@@ -173,10 +203,23 @@ impl Machine {
                         }
                     }
                 }
+                Act::ProbeStart => {
+                    self.pop_step();
+                    let invert = self.settings.get(6).unwrap_or(0.0) != 0.0;
+                    if self.pins.probe_triggered(invert) {
+                        // GRBL's `mc_probe_cycle` refuses to start: no motion, no `[PRB:]`.
+                        if let Some(p) = &mut self.pending {
+                            p.steps.clear();
+                        }
+                        self.parser_pos = self.step_position();
+                        self.state = State::Alarm;
+                        self.push_line("ALARM:4");
+                    }
+                }
                 Act::Probe(no_error) => {
                     self.pop_step();
-                    // The probe input idles high: a probe never makes contact here.
-                    let pos = self.planner.position();
+                    // The probe never makes contact during the move here.
+                    let pos = self.step_position();
                     if no_error {
                         self.probe = (pos, false);
                     }

@@ -3,6 +3,7 @@
 
 use crate::machine::{Machine, State};
 use crate::pending::Step;
+use crate::report;
 
 /// Realtime command bytes (picked off before the RX buffer).
 pub mod rt {
@@ -37,8 +38,9 @@ impl Machine {
         match b {
             rt::JOG_CANCEL if self.state == State::Jog && !self.jog_cancel => {
                 self.jog_cancel = true;
-                self.planner.start_hold();
+                self.begin_stop();
             }
+            rt::DOOR => self.door_event(),
             rt::FEED_100 => p.feed_ovr = 100,
             rt::FEED_P10 => p.feed_ovr = (p.feed_ovr + 10).min(200),
             rt::FEED_M10 => p.feed_ovr = p.feed_ovr.saturating_sub(10).max(10),
@@ -52,18 +54,28 @@ impl Machine {
             rt::SPINDLE_M10 => self.spindle_ovr = self.spindle_ovr.saturating_sub(10).max(10),
             rt::SPINDLE_P1 => self.spindle_ovr = (self.spindle_ovr + 1).min(200),
             rt::SPINDLE_M1 => self.spindle_ovr = self.spindle_ovr.saturating_sub(1).max(10),
-            rt::SPINDLE_STOP if self.state == State::Hold && self.planner.speed() == 0.0 => {
-                self.spindle_stopped = !self.spindle_stopped;
+            rt::SPINDLE_STOP if self.state == State::Hold && self.hold_complete() => {
+                if self.spindle_stopped {
+                    self.restore_spindle();
+                } else if self.modal.spindle != isomill_protocol::Spindle::Off {
+                    self.spindle_stopped = true;
+                    self.update_rpm();
+                    self.counters.ovr = 0;
+                }
             }
             rt::FLOOD if matches!(self.state, State::Idle | State::Run | State::Hold) => {
                 self.modal.coolant.flood = !self.modal.coolant.flood;
                 self.counters.ovr = 0;
             }
-            rt::MIST if matches!(self.state, State::Idle | State::Run | State::Hold) => {
+            // Only a build with mist coolant (`M`) has this command.
+            rt::MIST
+                if self.options.mist()
+                    && matches!(self.state, State::Idle | State::Run | State::Hold) =>
+            {
                 self.modal.coolant.mist = !self.modal.coolant.mist;
                 self.counters.ovr = 0;
             }
-            // The safety door and anything else ≥ 0x80 is ignored (no door switch here).
+            // Anything else ≥ 0x80 is ignored.
             _ => {}
         }
         let p = &self.planner;
@@ -78,11 +90,11 @@ impl Machine {
         match self.state {
             State::Run => {
                 self.state = State::Hold;
-                self.planner.start_hold();
+                self.begin_stop();
             }
             State::Jog if !self.jog_cancel => {
                 self.jog_cancel = true;
-                self.planner.start_hold();
+                self.begin_stop();
             }
             State::Idle => {
                 self.state = State::Hold;
@@ -92,8 +104,27 @@ impl Machine {
         }
     }
 
+    /// A hold has come to a stop (no deceleration or prepared segments left).
+    pub(crate) fn hold_complete(&self) -> bool {
+        self.planner.speed() == 0.0 && self.hold_at.is_none()
+    }
+
+    /// The spindle stop override ends: GRBL says so and switches the spindle back on.
+    fn restore_spindle(&mut self) {
+        self.spindle_stopped = false;
+        if self.modal.spindle != isomill_protocol::Spindle::Off {
+            self.push_line(&report::msg("Restoring spindle"));
+        }
+        self.update_rpm();
+        self.counters.ovr = 0;
+    }
+
     pub(crate) fn cycle_start(&mut self) {
-        if self.state != State::Hold || self.planner.speed() > 0.0 {
+        if self.state == State::Door {
+            self.door_resume();
+            return;
+        }
+        if self.state != State::Hold || !self.hold_complete() {
             return;
         }
         // M0 waits in a hold: resume its line.
@@ -102,8 +133,11 @@ impl Machine {
                 p.steps.pop_front();
             }
         }
-        self.spindle_stopped = false;
+        if self.spindle_stopped {
+            self.restore_spindle();
+        }
         self.planner.resume();
+        self.cycle_t0 = self.now;
         self.state = if self.planner.is_empty() {
             State::Idle
         } else {

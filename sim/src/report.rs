@@ -49,6 +49,3 @@ pub const HELP: &str = "[HLP:$$ $# $G $I $N $x=val $Nx=line $J=line $SLP $C $X $
 
 /// Build version line prefix.
 pub const VERSION: &str = "1.1h.20190830";
-
-/// `$I` options: variable spindle, 15 planner blocks, 128 RX bytes.
-pub const OPTIONS: &str = "[OPT:V,15,128]";

@@ -24,6 +24,7 @@ impl Machine {
             State::Alarm => "Alarm",
             State::Check => "Check",
             State::Sleep => "Sleep",
+            State::Door => self.door_state_name(),
         }
     }
 
@@ -42,7 +43,7 @@ impl Machine {
     pub fn status_report(&mut self) -> String {
         let inches = self.settings.report_inches();
         let mask = self.settings.status_mask();
-        let pos = self.planner.position();
+        let pos = self.step_position();
         let wco = self.wco();
         let mut s = format!("<{}", self.state_name());
         if mask & 1 != 0 {
@@ -62,6 +63,11 @@ impl Machine {
                 self.rx.free()
             ));
         }
+        if self.options.line_numbers() {
+            if let Some(n) = self.planner.front().and_then(|b| b.line).filter(|&n| n > 0) {
+                s.push_str(&format!("|Ln:{n}"));
+            }
+        }
         let feed = if self.planner.is_empty() {
             0.0
         } else {
@@ -71,9 +77,18 @@ impl Machine {
         s.push_str(&report::rate(feed, inches));
         s.push(',');
         s.push_str(&report::rpm(self.rpm));
+        let pins = self.pins.report(
+            self.settings.get(5).unwrap_or(0.0) != 0.0,
+            self.settings.get(6).unwrap_or(0.0) != 0.0,
+            self.options.door_pin(),
+        );
+        if !pins.is_empty() {
+            s.push_str("|Pn:");
+            s.push_str(&pins);
+        }
         let busy = matches!(
             self.state,
-            State::Home | State::Run | State::Hold | State::Jog
+            State::Home | State::Run | State::Hold | State::Jog | State::Door
         );
         if self.counters.wco > 0 {
             self.counters.wco -= 1;
@@ -101,8 +116,8 @@ impl Machine {
                 "|Ov:{},{},{}",
                 self.planner.feed_ovr, self.planner.rapid_ovr, self.spindle_ovr
             ));
-            let sp = self.modal.spindle;
-            let c = self.modal.coolant;
+            // `A:` shows the outputs, which a spindle stop or a door may have switched off.
+            let (sp, c) = self.outputs();
             let on = sp != isomill_protocol::Spindle::Off;
             if on || c.flood || c.mist {
                 s.push_str("|A:");
@@ -123,6 +138,19 @@ impl Machine {
         s
     }
 
+    /// The spindle and coolant as the output pins have them.
+    pub(crate) fn outputs(&self) -> (isomill_protocol::Spindle, isomill_protocol::Coolant) {
+        let mut sp = self.modal.spindle;
+        let mut c = self.modal.coolant;
+        if self.spindle_stopped || self.suspend_off {
+            sp = isomill_protocol::Spindle::Off;
+        }
+        if self.suspend_off {
+            c = isomill_protocol::Coolant::default();
+        }
+        (sp, c)
+    }
+
     /// An offset changed: the next report carries `WCO:`.
     pub(crate) fn wco_changed(&mut self) {
         self.counters.wco = 0;
@@ -130,7 +158,7 @@ impl Machine {
 
     /// Recompute the spindle speed GRBL reports (override applied, clamped to `$30`/`$31`).
     pub(crate) fn update_rpm(&mut self) {
-        self.rpm = if self.modal.spindle == isomill_protocol::Spindle::Off || self.spindle_stopped {
+        self.rpm = if self.outputs().0 == isomill_protocol::Spindle::Off {
             0.0
         } else {
             let max = self.settings.max_rpm();

@@ -56,14 +56,11 @@ fn rx_overflow_drops_bytes_silently() {
     let st = d.send(b"?");
     assert!(st.iter().any(|l| l.starts_with("<Run|")), "{st:?}");
     let r = d.send(&[0x18]);
+    assert_eq!(r, vec!["ALARM:3"]);
+    // The firmware re-initialises half a second later.
     assert_eq!(
-        r,
-        vec![
-            "ALARM:3",
-            "",
-            "Grbl 1.1h ['$' for help]",
-            "[MSG:'$H'|'$X' to unlock]"
-        ]
+        d.run(0.6, 0.01),
+        vec!["", "Grbl 1.1h ['$' for help]", "[MSG:'$H'|'$X' to unlock]"]
     );
 }
 
@@ -109,12 +106,10 @@ fn feed_hold_decelerates_and_resume_finishes() {
     d.run(1.0, 0.01);
     let st = d.send(b"?");
     assert!(st[0].starts_with("<Hold:0|"), "{st:?}");
+    // The prepared segments (40 to 50 ms at 5 mm/s: 0.20 to 0.25 mm) run out first, then
     // 5 mm/s at 10 mm/s² stops in 1.25 mm.
-    assert!(
-        (d.m.position()[0] - x0 - 1.25).abs() < 0.02,
-        "{}",
-        d.m.position()[0] - x0
-    );
+    let travel = d.m.position()[0] - x0;
+    assert!((1.45 - 1e-9..=1.50 + 1e-9).contains(&travel), "{travel}");
     d.send(b"~");
     assert_eq!(d.m.state(), State::Run);
     d.run(20.0, 0.05);
@@ -128,14 +123,11 @@ fn reset_while_moving_raises_alarm_3_and_unlock_works() {
     d.exchange("G1X50F300", 1.0);
     d.run(1.0, 0.01);
     let r = d.send(&[0x18]);
+    assert_eq!(r, vec!["ALARM:3"]);
+    // The firmware re-initialises half a second later.
     assert_eq!(
-        r,
-        vec![
-            "ALARM:3",
-            "",
-            "Grbl 1.1h ['$' for help]",
-            "[MSG:'$H'|'$X' to unlock]"
-        ]
+        d.run(0.6, 0.01),
+        vec!["", "Grbl 1.1h ['$' for help]", "[MSG:'$H'|'$X' to unlock]"]
     );
     assert_eq!(d.m.state(), State::Alarm);
     assert_eq!(d.exchange("G0X1", 1.0), vec!["error:9"]);
@@ -172,8 +164,10 @@ fn soft_limit_raises_alarm_2_and_locks_until_reset() {
     let x0 = d.m.position()[0];
     let got = d.run(2.0, 0.01);
     assert_eq!(got, vec!["ALARM:2", "[MSG:Reset to continue]"]);
+    // As a feed hold: the prepared segments, then 1.25 mm of deceleration.
+    let travel = x0 - d.m.position()[0];
     assert!(
-        (x0 - d.m.position()[0] - 1.25).abs() < 0.05,
+        (1.45 - 1e-9..=1.50 + 1e-9).contains(&travel),
         "{x0} {:?}",
         d.m.position()
     );
@@ -255,8 +249,10 @@ fn jog_cancel_stops_and_idles() {
     d.send(&[0x85]);
     d.run(1.0, 0.01);
     assert_eq!(d.m.state(), State::Idle);
+    // 3.75 mm in after 1 s at 5 mm/s, 0.20 to 0.25 mm of prepared segments, 1.25 mm
+    // of deceleration.
     let x = d.m.position()[0];
-    assert!(x > 1.0 && x < 5.0, "{x}");
+    assert!((5.2 - 1e-9..=5.25 + 1e-9).contains(&x), "{x}");
     assert_eq!(d.exchange("G0X0", 1.0), vec!["ok"]);
 }
 

@@ -78,3 +78,111 @@ fn every_recorded_line_is_answered_exactly() {
     assert_eq!(got, settings);
     assert!(is_response(got.last().unwrap()));
 }
+
+/// One scenario of `tests/data/grbl-sequences.md`.
+struct Sequence {
+    title: String,
+    steps: Vec<String>,
+}
+
+fn load_sequences() -> Vec<Sequence> {
+    let text = std::fs::read_to_string(crate_dir().join("tests/data/grbl-sequences.md")).unwrap();
+    let mut out = Vec::new();
+    let mut title = String::new();
+    let mut block: Option<Vec<String>> = None;
+    for l in text.lines() {
+        if let Some(t) = l.strip_prefix("## ") {
+            title = t.to_string();
+        } else if l == "```text" {
+            block = Some(Vec::new());
+        } else if l == "```" {
+            if let Some(steps) = block.take() {
+                out.push(Sequence {
+                    title: title.clone(),
+                    steps,
+                });
+            }
+        } else if let Some(b) = &mut block {
+            b.push(l.to_string());
+        }
+    }
+    out
+}
+
+/// Run one scenario; the first step that does not hold, with what was seen.
+fn run_sequence(seq: &Sequence) -> Result<(), String> {
+    let mut cfg = MachineConfig::default();
+    let mut steps = seq.steps.iter().peekable();
+    while let Some(s) = steps.peek() {
+        let Some(letters) = s.strip_prefix("options ") else {
+            break;
+        };
+        cfg.options = letters.parse().map_err(|e| format!("{e}"))?;
+        steps.next();
+    }
+    let mut d = Driver::new(cfg);
+    let mut seen: std::collections::VecDeque<String> = d.lines().into();
+    let mut last = String::new();
+    for (i, step) in steps.enumerate() {
+        let fail = |why: String| Err(format!("step {} `{step}`: {why}", i + 1));
+        let (op, arg) = step.split_once(' ').unwrap_or((step.as_str(), ""));
+        match op {
+            ">" => seen.extend(d.send(format!("{arg}\n").as_bytes())),
+            "rt" => {
+                let bytes: Vec<u8> = arg
+                    .split_whitespace()
+                    .map(|h| u8::from_str_radix(h, 16).unwrap())
+                    .collect();
+                seen.extend(d.send(&bytes));
+            }
+            "wait" => seen.extend(d.run(arg.parse::<f64>().unwrap(), 0.005)),
+            "pins" => {
+                let pins: isomill_sim::Pins = arg.parse().unwrap();
+                d.m.set_pins(pins, d.t);
+                seen.extend(d.lines());
+            }
+            "<" | "<^" => {
+                let end = d.t + 5.0;
+                while seen.is_empty() && d.t < end {
+                    seen.extend(d.run(0.005, 0.005));
+                }
+                let Some(l) = seen.pop_front() else {
+                    return fail("nothing came".into());
+                };
+                let ok = if op == "<" {
+                    l == arg
+                } else {
+                    l.starts_with(arg)
+                };
+                if !ok {
+                    return fail(format!("got {l:?}"));
+                }
+                last = l;
+            }
+            "has" if !last.contains(arg) => return fail(format!("in {last:?}")),
+            "lacks" if last.contains(arg) => return fail(format!("in {last:?}")),
+            "has" | "lacks" => {}
+            "none" if !seen.is_empty() => return fail(format!("got {seen:?}")),
+            "none" => {}
+            _ => return fail("unknown step".into()),
+        }
+    }
+    Ok(())
+}
+
+#[test]
+fn sequences_answer_as_the_firmware() {
+    let seqs = load_sequences();
+    assert_eq!(seqs.len(), 14, "scenarios parsed");
+    let failures: Vec<String> = seqs
+        .iter()
+        .filter_map(|s| run_sequence(s).err().map(|e| format!("{}: {e}", s.title)))
+        .collect();
+    assert!(
+        failures.is_empty(),
+        "{} of {} scenarios differ:\n{}",
+        failures.len(),
+        seqs.len(),
+        failures.join("\n")
+    );
+}
