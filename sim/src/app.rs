@@ -9,6 +9,8 @@ use nix::sys::signalfd::{SfdFlags, SignalFd};
 
 use crate::faults::{FaultParseError, FaultSpec};
 use crate::machine::MachineConfig;
+use crate::options::{BuildOptions, BuildOptionsError};
+use crate::pins::{Pins, PinsParseError};
 use crate::server::{Sim, SimConfig, SimError};
 use crate::settings::{Settings, SettingsFileError};
 use crate::stock::{HeightField, HeightFieldIoError, StockBox, StockParseError};
@@ -31,6 +33,12 @@ pub struct ServeOptions {
     pub faults: Option<String>,
     pub settings: Option<PathBuf>,
     pub exit_when_idle: Option<f64>,
+    /// `$I` option letters (`V` when not given).
+    pub options: Option<String>,
+    /// Switches closed (the door: open) at power-up.
+    pub pins: Option<String>,
+    /// Per-line processing time, ms (None: the default for the clock).
+    pub block_time_ms: Option<f64>,
 }
 
 /// Errors of the binary, each naming what was wrong.
@@ -60,6 +68,12 @@ pub enum AppError {
     Verify(#[from] VerifyError),
     #[error("--tolerance must be ≥ 0, got {0}")]
     Tolerance(f64),
+    #[error("--options: {0}")]
+    Options(#[from] BuildOptionsError),
+    #[error("--pins: {0}")]
+    Pins(#[from] PinsParseError),
+    #[error("--block-time must be a number of ms ≥ 0, got {0}")]
+    BlockTime(f64),
 }
 
 /// Build the sim's configuration from command-line options.
@@ -73,6 +87,11 @@ pub fn sim_config(o: &ServeOptions) -> Result<SimConfig, AppError> {
     let mut settings = Settings::default();
     if let Some(p) = &o.settings {
         settings.load_file(p)?;
+    }
+    if let Some(ms) = o.block_time_ms {
+        if !(ms >= 0.0 && ms.is_finite()) {
+            return Err(AppError::BlockTime(ms));
+        }
     }
     let stock = o.stock.as_deref().map(str::parse::<StockBox>).transpose()?;
     if let Some(b) = &stock {
@@ -95,7 +114,15 @@ pub fn sim_config(o: &ServeOptions) -> Result<SimConfig, AppError> {
             Some(s) => s.parse::<FaultSpec>()?,
             None => FaultSpec::default(),
         },
-        ..MachineConfig::default()
+        options: match &o.options {
+            Some(s) => s.parse::<BuildOptions>()?,
+            None => BuildOptions::default(),
+        },
+        pins: match &o.pins {
+            Some(s) => s.parse::<Pins>()?,
+            None => Pins::default(),
+        },
+        block_time: o.block_time_ms.map(|ms| ms / 1000.0),
     };
     Ok(SimConfig {
         link: o.link.clone(),

@@ -14,6 +14,7 @@
 //! | `disconnect@K` or `disconnect@K=DUR` | on line K close the port, come back after DUR (default 500ms) on a new pty behind the same link path |
 //! | `stall@K` or `stall@K=DUR` | from line K stop answering and reading (for DUR, default until the next connection) |
 //! | `reset@K` | spontaneous reset on line K: the mill reboots (banner, buffers flushed) |
+//! | `door@K` or `door@K=DUR` | on line K the safety door opens (the switch, in a build with `+`; else the 0x84 command), closing after DUR (default: it stays open) |
 //! | `seed=S` | RNG seed (u64, default 0) |
 //!
 //! Lines are counted from 1 as the mill takes them from its RX buffer, over the whole run.
@@ -45,6 +46,7 @@ pub struct FaultSpec {
     pub disconnect_at: Vec<(u64, f64)>,
     pub stall_at: Vec<(u64, Option<f64>)>,
     pub reset_at: Vec<u64>,
+    pub door_at: Vec<(u64, Option<f64>)>,
     pub seed: u64,
 }
 
@@ -119,6 +121,7 @@ impl std::str::FromStr for FaultSpec {
                     .push((k, v.map(dur).transpose()?.unwrap_or(0.5))),
                 ("stall", v) => f.stall_at.push((k, v.map(dur).transpose()?)),
                 ("reset", None) => f.reset_at.push(k),
+                ("door", v) => f.door_at.push((k, v.map(dur).transpose()?)),
                 ("error" | "alarm", None) => return Err(err("needs =N")),
                 _ => return Err(err("unknown item or unexpected value")),
             }
@@ -136,6 +139,8 @@ pub enum LineFault {
     Disconnect(f64),
     Stall(Option<f64>),
     Reset,
+    /// The door opens (closing after this many seconds, if given).
+    Door(Option<f64>),
 }
 
 /// A logged fault, for tests and reports.
@@ -257,6 +262,12 @@ impl Faults {
                 .iter()
                 .filter(|&&e| e == k)
                 .map(|_| LineFault::Reset),
+        );
+        v.extend(
+            s.door_at
+                .iter()
+                .filter(|e| e.0 == k)
+                .map(|e| LineFault::Door(e.1)),
         );
         for f in &v {
             self.log.push(FaultEvent {

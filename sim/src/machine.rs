@@ -152,6 +152,8 @@ pub struct Machine {
     pub(crate) door_after_jog: bool,
     /// The spindle and coolant restore after a door: resume then.
     pub(crate) door_restore_until: Option<f64>,
+    /// A door opened by a fault closes then.
+    pub(crate) door_close_at: Option<f64>,
 }
 
 impl Machine {
@@ -209,6 +211,7 @@ impl Machine {
             suspend_off: false,
             door_after_jog: false,
             door_restore_until: None,
+            door_close_at: None,
         };
         m.boot();
         m
@@ -412,6 +415,12 @@ impl Machine {
         {
             self.finish_door_restore();
         }
+        if self.door_close_at.is_some_and(|t| t <= self.now + 1e-12) {
+            self.door_close_at = None;
+            let mut pins = self.pins;
+            pins.door_open = false;
+            self.apply_pins(pins);
+        }
     }
 
     /// The machine position in whole steps (`$100…$102`), as GRBL counts and reports it.
@@ -557,6 +566,7 @@ impl Machine {
             self.hold_at,
             self.abort_until,
             self.door_restore_until,
+            self.door_close_at,
         ]
         .into_iter()
         .flatten()
@@ -663,6 +673,16 @@ impl Machine {
                     self.stalled = Some(d.map_or(f64::INFINITY, |d| self.now + d));
                     return;
                 }
+                LineFault::Door(close_after) => {
+                    if self.options.door_pin() {
+                        let mut pins = self.pins;
+                        pins.door_open = true;
+                        self.apply_pins(pins);
+                        self.door_close_at = close_after.map(|d| self.now + d);
+                    } else {
+                        self.door_event();
+                    }
+                }
                 LineFault::Reset => {
                     // A spontaneous reboot: the line is lost with the buffers.
                     self.reboot();
@@ -734,6 +754,12 @@ impl Machine {
     /// switch closing with `$21` on is a hard limit (ALARM:1).
     pub fn set_pins(&mut self, pins: Pins, now: f64) {
         self.advance(now);
+        self.apply_pins(pins);
+        self.main_loop();
+        self.flush_status();
+    }
+
+    fn apply_pins(&mut self, pins: Pins) {
         let old = self.pins;
         self.pins = pins;
         if self.options.door_pin() && pins.door_open && !old.door_open {
@@ -744,8 +770,6 @@ impl Machine {
         if self.settings.hard_limits() && newly != 0 && self.state != State::Alarm {
             self.raise_alarm(1);
         }
-        self.main_loop();
-        self.flush_status();
     }
 
     /// The switches as set.

@@ -69,6 +69,17 @@ struct Serve {
     /// Exit after this many seconds idle, once a line was received.
     #[arg(long)]
     exit_when_idle: Option<f64>,
+    /// Build options as `$I` reports them, e.g. VM (mist coolant) or V+ (a door pin);
+    /// default V, GRBL's default build.
+    #[arg(long)]
+    options: Option<String>,
+    /// Switches at power-up: X,Y,Z (limit closed), P (probe touching), door (open).
+    #[arg(long)]
+    pins: Option<String>,
+    /// GRBL's time to parse and plan a G-code line, ms [default: 4 at a real clock, 0 in
+    /// fast mode].
+    #[arg(long)]
+    block_time: Option<f64>,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -100,6 +111,9 @@ fn main() -> anyhow::Result<()> {
                 faults: s.faults,
                 settings: s.settings,
                 exit_when_idle: s.exit_when_idle,
+                options: s.options,
+                pins: s.pins,
+                block_time_ms: s.block_time,
             })?;
         }
     }

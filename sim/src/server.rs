@@ -17,7 +17,8 @@ use crate::clock::SimClock;
 use crate::cut::CutStats;
 use crate::faults::FaultEvent;
 use crate::link::Wire;
-use crate::machine::{Machine, MachineConfig, MachineEvent, State};
+use crate::machine::{Machine, MachineConfig, MachineEvent, State, DEFAULT_BLOCK_TIME_S};
+use crate::pins::Pins;
 use crate::pty::{PtyError, PtyMaster, PublishedLink, ReadOutcome};
 use crate::stock::{HeightField, HeightFieldIoError};
 
@@ -91,8 +92,17 @@ impl Sim {
         let master = PtyMaster::open()?;
         let pts = master.slave_path().to_path_buf();
         let published = PublishedLink::publish(&config.link, &pts)?;
+        let mut machine = config.machine.clone();
+        // GRBL's per-line time is on at a real clock; fast mode runs only the motion.
+        let fast = SimClock::new(config.time_scale).is_fast();
+        machine.block_time =
+            Some(
+                machine
+                    .block_time
+                    .unwrap_or(if fast { 0.0 } else { DEFAULT_BLOCK_TIME_S }),
+            );
         let shared = Arc::new(Shared {
-            machine: Mutex::new(Machine::new(config.machine.clone())),
+            machine: Mutex::new(Machine::new(machine)),
             stop: AtomicBool::new(false),
             finished: AtomicBool::new(false),
             pts: Mutex::new(pts.clone()),
@@ -171,6 +181,12 @@ impl SimHandle {
     /// The thread has ended (stop, idle exit or error).
     pub fn finished(&self) -> bool {
         self.shared.finished.load(Ordering::SeqCst)
+    }
+    /// Set the switches (door, limits, probe) now, as [`Machine::set_pins`].
+    pub fn set_pins(&self, pins: Pins) {
+        let mut m = lock(&self.shared.machine);
+        let now = m.now();
+        m.set_pins(pins, now);
     }
     /// Run a closure on the machine (tests, reports).
     pub fn with_machine<R>(&self, f: impl FnOnce(&mut Machine) -> R) -> R {

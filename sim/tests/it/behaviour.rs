@@ -338,3 +338,125 @@ fn degenerate_settings_and_huge_words_do_not_hang() {
     let r = d.send(&[0x18]);
     assert_eq!(r[0], "ALARM:3");
 }
+
+#[test]
+fn per_block_time_paces_the_answers_and_fills_the_rx_buffer() {
+    let cfg = MachineConfig {
+        block_time: Some(0.004),
+        ..MachineConfig::default()
+    };
+    let mut d = Driver::new(cfg);
+    // Ten lines in one burst: the first is answered after 4 ms, each next 4 ms later.
+    let burst = "G91\n".repeat(10);
+    assert!(d.send(burst.as_bytes()).is_empty());
+    assert_eq!(
+        d.m.rx_free(),
+        128 - 4 * 9,
+        "nine lines wait in the RX buffer"
+    );
+    let mut times = Vec::new();
+    while times.len() < 10 {
+        for l in d.run(0.0005, 0.0005) {
+            assert_eq!(l, "ok");
+            times.push(d.t);
+        }
+        assert!(d.t < 1.0, "answers stopped after {}", times.len());
+    }
+    for (i, t) in times.iter().enumerate() {
+        let want = 0.004 * (i + 1) as f64;
+        assert!((t - want).abs() < 0.00051, "ok {i} at {t}, want {want}");
+    }
+    // `$` commands other than jogs and empty lines take no block time.
+    assert_eq!(d.send(b"$G\n").len(), 2);
+    // Without block time the same burst is answered at once.
+    let mut d = Driver::new(MachineConfig::default());
+    assert_eq!(d.send(burst.as_bytes()).len(), 10);
+}
+
+#[test]
+fn a_startup_line_with_motion_is_stored_once_the_motion_ends() {
+    let mut d = Driver::new(MachineConfig::default());
+    // `$N0=` runs its line first; the EEPROM write waits for the planner to empty.
+    assert!(d.send(b"$N0=G0X-5\n").is_empty());
+    assert_eq!(d.m.state(), State::Run);
+    let got = d.run(5.0, 0.01);
+    assert_eq!(got, vec!["ok"]);
+    assert_eq!(d.m.step_position(), [-5.0, 0.0, 0.0]);
+}
+
+#[test]
+fn door_fault_opens_the_door_switch_and_closes_it_again() {
+    let cfg = MachineConfig {
+        options: "V+".parse().unwrap(),
+        faults: "door@2=1s".parse().unwrap(),
+        ..MachineConfig::default()
+    };
+    let mut d = Driver::new(cfg);
+    assert_eq!(d.exchange("G1X10F600", 1.0), vec!["ok"]);
+    d.run(0.3, 0.01);
+    // The door opens as line 2 is read: the line is still parsed and queued, then the
+    // motion stops and the main loop waits.
+    let got = d.send(b"G1X0\nG0Y-1\n");
+    assert_eq!(got, vec!["[MSG:Check Door]", "ok"]);
+    d.run(0.5, 0.01);
+    assert!(d.send(b"?")[0].starts_with("<Door:1|"));
+    d.send(b"~");
+    assert_eq!(d.m.state(), State::Door, "no resume while the door is open");
+    d.run(1.0, 0.01);
+    assert!(d.send(b"?")[0].starts_with("<Door:0|"));
+    // Closed: `~` resumes and the waiting line is read.
+    assert_eq!(d.send(b"~"), vec!["ok"]);
+    assert_eq!(d.m.state(), State::Run);
+}
+
+#[test]
+fn door_restore_waits_for_the_spindle() {
+    let mut d = Driver::new(MachineConfig::default());
+    d.exchange("M3S1000", 1.0);
+    d.exchange("G1X10F600", 1.0);
+    d.run(0.3, 0.01);
+    d.send(&[0x84]);
+    d.run(1.5, 0.01);
+    let st = d.send(b"?");
+    assert!(st[0].starts_with("<Door:0|"), "{st:?}");
+    assert!(
+        st[0].contains("|FS:0,0"),
+        "spindle off in the door state: {st:?}"
+    );
+    d.send(b"~");
+    let st = d.send(b"?");
+    assert!(st[0].starts_with("<Door:3|"), "{st:?}");
+    d.run(3.9, 0.01);
+    assert_eq!(d.m.state(), State::Door, "spin-up takes 4 s");
+    d.run(0.2, 0.01);
+    assert_eq!(d.m.state(), State::Run);
+}
+
+#[test]
+fn line_numbers_build_reports_ln() {
+    let cfg = MachineConfig {
+        options: "VN".parse().unwrap(),
+        ..MachineConfig::default()
+    };
+    let mut d = Driver::new(cfg);
+    d.exchange("N42G1X10F600", 1.0);
+    let st = d.send(b"?");
+    assert!(
+        st[0].contains("|MPos:0.000,0.000,0.000|Ln:42|FS:"),
+        "{st:?}"
+    );
+    let mut d = Driver::new(MachineConfig::default());
+    d.exchange("N42G1X10F600", 1.0);
+    assert!(!d.send(b"?")[0].contains("Ln:"));
+}
+
+#[test]
+fn closing_a_limit_switch_with_hard_limits_is_alarm_1() {
+    let mut d = Driver::new(cfg_with(&[(21, 1.0)]));
+    d.exchange("G1X-10F600", 1.0);
+    d.run(0.2, 0.01);
+    let pins: isomill_sim::Pins = "X".parse().unwrap();
+    d.m.set_pins(pins, d.t);
+    assert_eq!(d.lines(), vec!["ALARM:1", "[MSG:Reset to continue]"]);
+    assert_eq!(d.m.state(), State::Alarm);
+}

@@ -170,6 +170,75 @@ fn run_sequence(seq: &Sequence) -> Result<(), String> {
     Ok(())
 }
 
+/// Run the scenario whose title starts with `number` (e.g. `"2a."`).
+fn scenario(number: &str) {
+    let seqs = load_sequences();
+    let seq = seqs
+        .iter()
+        .find(|s| s.title.starts_with(&format!("{number} ")))
+        .unwrap_or_else(|| panic!("no scenario {number}"));
+    if let Err(e) = run_sequence(seq) {
+        panic!("{}: {e}", seq.title);
+    }
+}
+
+#[test]
+fn seq_1_no_line_is_parsed_in_a_feed_hold() {
+    scenario("1.");
+}
+#[test]
+fn seq_2a_jog_cancel_stops_after_the_prepared_segments() {
+    scenario("2a.");
+}
+#[test]
+fn seq_2b_feed_hold_stops_after_the_prepared_segments() {
+    scenario("2b.");
+}
+#[test]
+fn seq_3_spindle_stop_override_drops_a_and_restores() {
+    scenario("3.");
+}
+#[test]
+fn seq_4_spindle_and_coolant_changes_report_ov_and_a_next() {
+    scenario("4.");
+}
+#[test]
+fn seq_5a_default_build_has_no_mist() {
+    scenario("5a.");
+}
+#[test]
+fn seq_5b_mist_build_option() {
+    scenario("5b.");
+}
+#[test]
+fn seq_6_bytes_in_the_pause_after_alarm_3_are_lost() {
+    scenario("6.");
+}
+#[test]
+fn seq_7_offset_write_waits_for_the_motion() {
+    scenario("7.");
+}
+#[test]
+fn seq_8a_door_byte_stops_and_resumes() {
+    scenario("8a.");
+}
+#[test]
+fn seq_8b_door_switch_blocks_resume_while_open() {
+    scenario("8b.");
+}
+#[test]
+fn seq_9_pn_field_follows_pins_and_inversion() {
+    scenario("9.");
+}
+#[test]
+fn seq_10_positions_in_whole_steps() {
+    scenario("10.");
+}
+#[test]
+fn seq_11_jog_without_axis_words_goes_to_zero() {
+    scenario("11.");
+}
+
 #[test]
 fn sequences_answer_as_the_firmware() {
     let seqs = load_sequences();
