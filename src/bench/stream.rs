@@ -6,10 +6,13 @@
 //! ([`crate::toolpath::motion::estimate`], the simulator's own planner model with a planner
 //! that never starves). Efficiency is `max(link, motion) / wall`.
 //!
-//! Each case runs five senders. On a virtual cable ([`via_virtual`]: the streamer and the
+//! Each case runs six senders. On a virtual cable ([`via_virtual`]: the streamer and the
 //! in-memory mill joined by wires paced at the baud rate, simulated time, no operating
-//! system) character counting and send-response give the streamer's own efficiency. On the
-//! pseudo-terminal in real time: the daemon's [`SerialLink`] (character counting, what a
+//! system) character counting and send-response give the streamer's own efficiency, with a
+//! mill that parses lines in no time; `virtual-avr` is character counting again with
+//! GRBL's per-line processing time on the AVR (`block_ms`, 4 ms), which caps short lines at
+//! about 250 a second. On the pseudo-terminal in real time, where the simulator has that
+//! processing time on by default: the daemon's [`SerialLink`] (character counting, what a
 //! job uses), the protocol crate's streamer in a plain blocking loop with character
 //! counting (the streamer without the daemon around it), and the same loop in
 //! send-response mode (the baseline). The real-time figures depend on the machine's load.
@@ -26,7 +29,7 @@ use std::time::{Duration, Instant};
 
 use isomill_protocol::{Event, Program as PProgram, StreamMode, Streamer, StreamerConfig};
 use isomill_sim::link::Wire;
-use isomill_sim::{MachineConfig, Sim, SimConfig};
+use isomill_sim::{MachineConfig, Sim, SimConfig, DEFAULT_BLOCK_TIME_S};
 use thiserror::Error;
 
 use super::csv::{num, Table};
@@ -161,6 +164,8 @@ impl StreamPlan {
 pub enum Sender {
     /// The streamer and the in-memory mill on a virtual paced cable (no OS in the loop).
     Virtual(StreamMode),
+    /// The same with character counting and GRBL's per-line processing time.
+    VirtualAvr,
     /// The daemon's serial link (character counting).
     Daemon,
     /// The protocol streamer in a blocking loop.
@@ -168,10 +173,19 @@ pub enum Sender {
 }
 
 impl Sender {
+    /// The mill's per-line processing time in this run, seconds.
+    pub fn block_time(self) -> f64 {
+        match self {
+            Sender::Virtual(_) => 0.0,
+            _ => DEFAULT_BLOCK_TIME_S,
+        }
+    }
+
     pub fn name(self) -> &'static str {
         match self {
             Sender::Virtual(StreamMode::CharacterCounting) => "virtual-cc",
             Sender::Virtual(StreamMode::SendResponse) => "virtual-sr",
+            Sender::VirtualAvr => "virtual-avr",
             Sender::Daemon => "daemon-cc",
             Sender::Plain(StreamMode::CharacterCounting) => "plain-cc",
             Sender::Plain(StreamMode::SendResponse) => "plain-sr",
@@ -186,6 +200,8 @@ pub struct StreamRow {
     pub sender: &'static str,
     pub lines: usize,
     pub bytes: usize,
+    /// The mill's per-line processing time, ms.
+    pub block_ms: f64,
     pub link_s: f64,
     pub motion_s: f64,
     pub wall_s: f64,
@@ -222,8 +238,11 @@ pub fn bounds(
     ))
 }
 
-fn machine_config(case: &Case) -> Result<MachineConfig, StreamBenchError> {
-    let mut cfg = MachineConfig::default();
+fn machine_config(case: &Case, block_time: f64) -> Result<MachineConfig, StreamBenchError> {
+    let mut cfg = MachineConfig {
+        block_time: Some(block_time),
+        ..MachineConfig::default()
+    };
     for axis in 0..3u16 {
         for (id, v) in [(110 + axis, case.max_rate), (120 + axis, case.accel)] {
             cfg.settings.set(id, v).map_err(|e| StreamBenchError::Run {
@@ -239,7 +258,7 @@ fn spawn(port: &Path, case: &Case, baud: u32) -> Result<isomill_sim::SimHandle, 
     let mut cfg = SimConfig::new(port);
     cfg.baud = baud;
     cfg.time_scale = 1.0;
-    cfg.machine = machine_config(case)?;
+    cfg.machine = machine_config(case, DEFAULT_BLOCK_TIME_S)?;
     Ok(Sim::spawn(cfg)?.0)
 }
 
@@ -250,18 +269,20 @@ fn secs(t: f64) -> Duration {
 /// Simulated seconds of one job on a virtual cable: the protocol streamer and the in-memory
 /// mill joined by two [`Wire`]s paced at the baud rate, time jumping from event to event.
 /// No operating system in the loop, so this is the streamer's own efficiency: what the
-/// real-time runs lose beyond it is scheduling, pty and wake-up latency.
+/// real-time runs lose beyond it is scheduling, pty and wake-up latency. `block_time` is the
+/// mill's per-line processing time (seconds).
 pub fn via_virtual(
     text: &str,
     case: &Case,
     mode: StreamMode,
+    block_time: f64,
     plan: &StreamPlan,
 ) -> Result<f64, StreamBenchError> {
     let err = |why: String| StreamBenchError::Run {
         case: case.name.clone(),
         why,
     };
-    let mut m = isomill_sim::Machine::new(machine_config(case)?);
+    let mut m = isomill_sim::Machine::new(machine_config(case, block_time)?);
     m.poll_output();
     let (mut to_mill, mut to_host) = (Wire::new(plan.baud), Wire::new(plan.baud));
     let prog = PProgram::from_text(text).map_err(|e| err(e.to_string()))?;
@@ -458,12 +479,20 @@ pub fn run(
         for sender in [
             Sender::Virtual(StreamMode::CharacterCounting),
             Sender::Virtual(StreamMode::SendResponse),
+            Sender::VirtualAvr,
             Sender::Daemon,
             Sender::Plain(StreamMode::CharacterCounting),
             Sender::Plain(StreamMode::SendResponse),
         ] {
             let wall_s = match sender {
-                Sender::Virtual(mode) => via_virtual(&text, case, mode, plan)?,
+                Sender::Virtual(mode) => via_virtual(&text, case, mode, 0.0, plan)?,
+                Sender::VirtualAvr => via_virtual(
+                    &text,
+                    case,
+                    StreamMode::CharacterCounting,
+                    sender.block_time(),
+                    plan,
+                )?,
                 _ => {
                     // A fresh mill for every run, published next to the results.
                     let port = out.join(format!("mill-{}.pty", rows.len()));
@@ -480,6 +509,7 @@ pub fn run(
                 sender: sender.name(),
                 lines,
                 bytes,
+                block_ms: sender.block_time() * 1000.0,
                 link_s,
                 motion_s,
                 wall_s,
@@ -508,6 +538,7 @@ fn table(rows: &[StreamRow]) -> Result<Table, StreamBenchError> {
             "sender",
             "lines",
             "bytes",
+            "block_ms",
             "link_s",
             "motion_s",
             "bound_s",
@@ -521,6 +552,7 @@ fn table(rows: &[StreamRow]) -> Result<Table, StreamBenchError> {
             r.sender.to_string(),
             r.lines.to_string(),
             r.bytes.to_string(),
+            num(r.block_ms, 3),
             num(r.link_s, 5),
             num(r.motion_s, 5),
             num(r.bound_s(), 5),
@@ -539,16 +571,17 @@ pub fn summary(rows: &[StreamRow], plan: &StreamPlan) -> String {
         plan.status_poll.as_millis()
     );
     s.push_str(&format!(
-        "{:<15} {:<10} {:>6} {:>7} {:>8} {:>8} {:>8} {:>6}\n",
-        "case", "sender", "lines", "bytes", "link s", "motion s", "wall s", "eff"
+        "{:<15} {:<11} {:>6} {:>7} {:>8} {:>8} {:>8} {:>8} {:>6}\n",
+        "case", "sender", "lines", "bytes", "block ms", "link s", "motion s", "wall s", "eff"
     ));
     for r in rows {
         s.push_str(&format!(
-            "{:<15} {:<10} {:>6} {:>7} {:>8.3} {:>8.3} {:>8.3} {:>6.3}\n",
+            "{:<15} {:<11} {:>6} {:>7} {:>8.1} {:>8.3} {:>8.3} {:>8.3} {:>6.3}\n",
             r.case,
             r.sender,
             r.lines,
             r.bytes,
+            r.block_ms,
             r.link_s,
             r.motion_s,
             r.wall_s,
@@ -597,8 +630,8 @@ mod tests {
         c.per_row = 150;
         let text = c.program();
         let (_, _, link, motion) = bounds(&text, &c.machine(), p.baud).unwrap();
-        let cc = via_virtual(&text, &c, StreamMode::CharacterCounting, &p).unwrap();
-        let sr = via_virtual(&text, &c, StreamMode::SendResponse, &p).unwrap();
+        let cc = via_virtual(&text, &c, StreamMode::CharacterCounting, 0.0, &p).unwrap();
+        let sr = via_virtual(&text, &c, StreamMode::SendResponse, 0.0, &p).unwrap();
         assert!(
             cc >= link && cc >= motion,
             "cc {cc} link {link} motion {motion}"
@@ -611,8 +644,33 @@ mod tests {
         let text = c.program();
         let (_, _, link, motion) = bounds(&text, &c.machine(), p.baud).unwrap();
         assert!(motion > 10.0 * link);
-        let cc = via_virtual(&text, &c, StreamMode::CharacterCounting, &p).unwrap();
+        let cc = via_virtual(&text, &c, StreamMode::CharacterCounting, 0.0, &p).unwrap();
         assert!(cc >= motion, "cc {cc} motion {motion}");
+    }
+
+    /// With GRBL's per-line time on, short lines are paced by the AVR: a line at most every
+    /// 4 ms, however fast the link and the planner would go.
+    #[test]
+    fn virtual_runs_with_the_avr_block_time_are_paced_by_it() {
+        let p = StreamPlan::full();
+        let mut c = p.cases[0].clone();
+        c.rows = 1;
+        c.per_row = 200;
+        let text = c.program();
+        let (lines, _, link, motion) = bounds(&text, &c.machine(), p.baud).unwrap();
+        let cc = via_virtual(&text, &c, StreamMode::CharacterCounting, 0.0, &p).unwrap();
+        let avr = via_virtual(
+            &text,
+            &c,
+            StreamMode::CharacterCounting,
+            DEFAULT_BLOCK_TIME_S,
+            &p,
+        )
+        .unwrap();
+        let parse = lines as f64 * DEFAULT_BLOCK_TIME_S;
+        assert!(parse > link.max(motion), "the case is parse-limited");
+        assert!(avr >= parse, "avr {avr} parse {parse}");
+        assert!(avr > cc * 1.2, "avr {avr} cc {cc}");
     }
 
     #[test]
@@ -622,6 +680,7 @@ mod tests {
             sender: "s",
             lines: 1,
             bytes: 1,
+            block_ms: 4.0,
             link_s: 2.0,
             motion_s: 3.0,
             wall_s: 4.0,
@@ -629,6 +688,6 @@ mod tests {
         assert_eq!(r.bound_s(), 3.0);
         assert_eq!(r.efficiency(), 0.75);
         let t = table(&[r]).unwrap();
-        assert_eq!(t.rows()[0][8], "0.75");
+        assert_eq!(t.rows()[0][9], "0.75");
     }
 }
