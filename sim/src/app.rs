@@ -215,3 +215,58 @@ pub fn verify(
         )
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn opts() -> ServeOptions {
+        ServeOptions {
+            link: PathBuf::from("/tmp/mill"),
+            baud: 115_200,
+            time_scale: 1.0,
+            tool: "ball:6".into(),
+            stock: None,
+            cell: 0.05,
+            cut_out: None,
+            faults: None,
+            settings: None,
+            exit_when_idle: None,
+            options: None,
+            pins: None,
+            block_time_ms: None,
+        }
+    }
+
+    #[test]
+    fn options_pins_and_block_time_reach_the_machine_config() {
+        let c = sim_config(&opts()).unwrap();
+        assert_eq!(c.machine.options, BuildOptions::default());
+        assert_eq!(c.machine.pins, Pins::default());
+        assert_eq!(c.machine.block_time, None);
+        let mut o = opts();
+        o.options = Some("MV+".into());
+        o.pins = Some("X,door".into());
+        o.block_time_ms = Some(5.0);
+        let c = sim_config(&o).unwrap();
+        assert_eq!(c.machine.options.letters(), "VM+");
+        assert!(c.machine.pins.limit[0] && c.machine.pins.door_open);
+        assert_eq!(c.machine.block_time, Some(0.005));
+    }
+
+    #[test]
+    fn bad_options_pins_and_block_time_name_the_flag() {
+        let mut o = opts();
+        o.options = Some("VQ".into());
+        let e = sim_config(&o).unwrap_err().to_string();
+        assert!(e.starts_with("--options:") && e.contains("'Q'"), "{e}");
+        let mut o = opts();
+        o.pins = Some("X,W".into());
+        let e = sim_config(&o).unwrap_err().to_string();
+        assert!(e.starts_with("--pins:") && e.contains("\"W\""), "{e}");
+        let mut o = opts();
+        o.block_time_ms = Some(-1.0);
+        let e = sim_config(&o).unwrap_err().to_string();
+        assert!(e.starts_with("--block-time"), "{e}");
+    }
+}

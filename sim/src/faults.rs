@@ -327,6 +327,8 @@ mod tests {
         assert_eq!(f.stall_at, vec![(800, None)]);
         assert_eq!(f.reset_at, vec![1000]);
         assert_eq!(f.seed, 7);
+        let f: FaultSpec = "door@3,door@9=2s".parse().unwrap();
+        assert_eq!(f.door_at, vec![(3, None), (9, Some(2.0))]);
     }
 
     #[test]
@@ -338,6 +340,7 @@ mod tests {
             "delay-ok=5",
             "bogus",
             "alarm-at=3s",
+            "door@4=x",
             "stall@x",
         ] {
             assert!(bad.parse::<FaultSpec>().is_err(), "{bad}");
