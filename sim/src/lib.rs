@@ -27,6 +27,7 @@ pub mod server;
 pub mod settings;
 pub mod status;
 pub mod stock;
+pub mod timers;
 pub mod tool;
 pub mod verify;
 

@@ -5,6 +5,9 @@
 //!
 //! `handle_bytes(bytes, now)` is the RX interrupt followed by the main loop, `advance(now)`
 //! runs motion and the main loop up to `now`, `poll_output()` takes what the mill sent.
+//! As in GRBL, a hold or the safety door suspends the main loop (lines wait, unanswered,
+//! until `~`), and so does the firmware's re-initialisation after an abort; stopping
+//! and the other timed transitions are in [`crate::timers`], the door in [`crate::door`].
 
 use std::collections::VecDeque;
 
@@ -18,16 +21,10 @@ pub(crate) use crate::pending::{Pending, PendingMove, Step};
 use crate::pins::Pins;
 use crate::planner::{Piece, Planner};
 pub use crate::realtime::rt;
+pub use crate::timers::{ABORT_PAUSE_S, QUEUED_SEGMENTS, SEGMENT_S};
 
 /// GRBL's time to parse and plan a line on a 16 MHz AVR (3 to 5 ms), seconds.
 pub const DEFAULT_BLOCK_TIME_S: f64 = 0.004;
-/// GRBL's stepper segment: `1/ACCELERATION_TICKS_PER_SECOND` (100 per second).
-pub const SEGMENT_S: f64 = 0.01;
-/// Prepared segments queued behind the executing one (`SEGMENT_BUFFER_SIZE` 6, one slot
-/// always free).
-pub const QUEUED_SEGMENTS: usize = 4;
-/// How long the real firmware is silent after `ALARM:3` before it re-initialises.
-pub const ABORT_PAUSE_S: f64 = 0.5;
 use crate::report::{self, RefreshCounters};
 use crate::settings::Settings;
 use crate::stock::{HeightField, StockBox};
@@ -218,7 +215,7 @@ impl Machine {
     }
 
     /// Banner and start-up lines, as after power-up or reset.
-    fn boot(&mut self) {
+    pub(crate) fn boot(&mut self) {
         self.push_raw(report::BANNER.as_bytes().to_vec());
         if matches!(self.state, State::Alarm | State::Sleep) {
             self.state = State::Alarm;
@@ -375,54 +372,6 @@ impl Machine {
         }
     }
 
-    /// The end of the pause after an abort: buffers cleared, banner.
-    fn finish_abort(&mut self) {
-        self.abort_until = None;
-        self.rx.clear();
-        self.asm.reset();
-        self.status_requested = false;
-        self.boot();
-    }
-
-    /// Stop the motion as GRBL's stepper does: the segments already prepared (the one
-    /// executing and [`QUEUED_SEGMENTS`] more of [`SEGMENT_S`]) run as planned, the
-    /// deceleration starts after them.
-    pub(crate) fn begin_stop(&mut self) {
-        if self.planner.stopped() {
-            self.planner.start_hold();
-            return;
-        }
-        let into = (self.now - self.cycle_t0).rem_euclid(SEGMENT_S);
-        let at = self.now + (SEGMENT_S - into) + QUEUED_SEGMENTS as f64 * SEGMENT_S;
-        self.hold_at = Some(self.hold_at.map_or(at, |h: f64| h.min(at)));
-    }
-
-    /// Timed transitions due by now: a deferred stop, the end of an abort pause, the end
-    /// of a door restore.
-    fn fire_timers(&mut self) {
-        if self.hold_at.is_some_and(|t| t <= self.now + 1e-12) {
-            self.hold_at = None;
-            if !self.planner.is_empty() {
-                self.planner.start_hold();
-            }
-        }
-        if self.abort_until.is_some_and(|t| t <= self.now + 1e-12) {
-            self.finish_abort();
-        }
-        if self
-            .door_restore_until
-            .is_some_and(|t| t <= self.now + 1e-12)
-        {
-            self.finish_door_restore();
-        }
-        if self.door_close_at.is_some_and(|t| t <= self.now + 1e-12) {
-            self.door_close_at = None;
-            let mut pins = self.pins;
-            pins.door_open = false;
-            self.apply_pins(pins);
-        }
-    }
-
     /// The machine position in whole steps (`$100…$102`), as GRBL counts and reports it.
     pub fn step_position(&self) -> [f64; 3] {
         let p = self.planner.position();
@@ -549,27 +498,6 @@ impl Machine {
         self.update_motion_state();
         self.main_loop();
         self.flush_status();
-    }
-
-    /// Times at which something is due without new input (besides motion).
-    fn timers(&self) -> impl Iterator<Item = f64> + '_ {
-        let step = self.pending.as_ref().and_then(|p| match p.steps.front() {
-            Some(
-                Step::Dwell { until: Some(u), .. }
-                | Step::Until(u)
-                | Step::Eeprom { until: Some(u) },
-            ) => Some(*u),
-            _ => None,
-        });
-        [
-            step,
-            self.hold_at,
-            self.abort_until,
-            self.door_restore_until,
-            self.door_close_at,
-        ]
-        .into_iter()
-        .flatten()
     }
 
     /// States that follow from motion: Run→Idle, hold completion, jog cancel.
@@ -759,7 +687,7 @@ impl Machine {
         self.flush_status();
     }
 
-    fn apply_pins(&mut self, pins: Pins) {
+    pub(crate) fn apply_pins(&mut self, pins: Pins) {
         let old = self.pins;
         self.pins = pins;
         if self.options.door_pin() && pins.door_open && !old.door_open {
