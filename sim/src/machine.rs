@@ -559,9 +559,11 @@ impl Machine {
             if guard > 100_000 {
                 break;
             }
-            // A hold or door suspends the main loop; so does the pause after an abort.
+            // A hold, a jog cancel or the door suspends the main loop; so does the pause
+            // after an abort.
             if self.critical
                 || matches!(self.state, State::Sleep | State::Hold | State::Door)
+                || self.jog_cancel
                 || self.abort_until.is_some()
             {
                 return;

@@ -460,3 +460,22 @@ fn closing_a_limit_switch_with_hard_limits_is_alarm_1() {
     assert_eq!(d.lines(), vec!["ALARM:1", "[MSG:Reset to continue]"]);
     assert_eq!(d.m.state(), State::Alarm);
 }
+
+#[test]
+fn a_jog_sent_during_a_jog_cancel_runs_after_it() {
+    let mut d = Driver::new(MachineConfig::default());
+    assert_eq!(d.exchange("$J=G91X20F300", 1.0), vec!["ok"]);
+    d.run(1.0, 0.01);
+    // GRBL suspends its main loop until the cancel has stopped the motion: the next jog
+    // waits in the RX buffer instead of being flushed with the cancelled one.
+    assert!(d.send(&[0x85]).is_empty());
+    assert!(d.send(b"$J=G91X-1F300\n").is_empty());
+    let got = d.run(1.0, 0.01);
+    assert_eq!(got, vec!["ok"]);
+    d.run(3.0, 0.01);
+    assert_eq!(d.m.state(), State::Idle);
+    // The cancel stops at 5.20 to 5.25 mm (as in `jog_cancel_stops_and_idles`); the second
+    // jog goes 1 mm back from there.
+    let x = d.m.step_position()[0];
+    assert!((4.2 - 1e-9..=4.25 + 1e-9).contains(&x), "{x}");
+}
