@@ -17,6 +17,10 @@ pub struct InfoArgs {
     /// Series Instance UID to read when the DICOM folder holds several series.
     #[arg(long, value_name = "UID")]
     pub series: Option<String>,
+    /// Refuse volumes of more voxels than this (default: sized to the machine's memory,
+    /// see `volume::limits`).
+    #[arg(long, value_name = "N")]
+    pub max_voxels: Option<u64>,
     /// Only this box (world mm), plus the interpolation margin.
     #[arg(long, value_name = "X0,Y0,Z0:X1,Y1,Z1", allow_hyphen_values = true, value_parser = crop::parse_roi)]
     pub roi: Option<(DVec3, DVec3)>,
@@ -26,7 +30,14 @@ pub struct InfoArgs {
 }
 
 pub fn run(args: InfoArgs) -> anyhow::Result<()> {
-    let volume = io::load_with(&args.volume, args.series.as_deref())
+    let opts = crate::volume::limits::LoadOptions {
+        series: args.series.as_deref(),
+        max_voxels: args
+            .max_voxels
+            .unwrap_or_else(crate::volume::limits::default_max_voxels),
+        ..Default::default()
+    };
+    let volume = io::load_opts(&args.volume, &opts)
         .with_context(|| format!("cannot load {}", args.volume.display()))?;
     let volume = crop::apply_roi(volume, args.roi)?;
     let info = stats::info(&volume);

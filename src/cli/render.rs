@@ -33,6 +33,10 @@ pub struct RenderArgs {
     /// The DICOM series to read when the folder holds several.
     #[arg(long, value_name = "UID")]
     pub series: Option<String>,
+    /// Refuse volumes of more voxels than this (default: sized to the machine's memory,
+    /// see `volume::limits`).
+    #[arg(long, value_name = "N")]
+    pub max_voxels: Option<u64>,
     /// Region of interest in world mm: the volume is cropped to it before anything else.
     #[arg(long, value_name = "X0,Y0,Z0:X1,Y1,Z1", allow_hyphen_values = true,
           value_parser = crate::volume::crop::parse_roi)]
@@ -277,8 +281,14 @@ pub fn run(args: RenderArgs) -> anyhow::Result<()> {
     let settings = args.settings();
     let shade_opts = args.shade_options();
 
-    let volume = crate::volume::io::load_with(&args.volume, args.series.as_deref())
-        .context("loading the volume")?;
+    let opts = crate::volume::limits::LoadOptions {
+        series: args.series.as_deref(),
+        max_voxels: args
+            .max_voxels
+            .unwrap_or_else(crate::volume::limits::default_max_voxels),
+        ..Default::default()
+    };
+    let volume = crate::volume::io::load_opts(&args.volume, &opts).context("loading the volume")?;
     // The crop comes first, so nothing after it pays for the whole scan.
     let volume = crate::volume::crop::apply_roi(volume, args.roi).context("--roi")?;
 
@@ -297,7 +307,7 @@ pub fn run(args: RenderArgs) -> anyhow::Result<()> {
 
     let summary = write_outputs(&args, &shade_opts, &map, &stats)?;
     if args.json {
-        println!("{summary}");
+        outln!("{summary}");
     } else {
         eprintln!(
             "rendered {} x {} ({} rays, {} hits) in {:.3} s{} with {}, search {}",

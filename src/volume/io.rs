@@ -5,6 +5,7 @@
 use std::path::{Path, PathBuf};
 use thiserror::Error;
 
+use super::limits::LoadOptions;
 use super::Volume;
 
 /// Every way reading or writing a volume file can fail. Each names the file, and the field or
@@ -56,6 +57,15 @@ pub enum VolumeIoError {
         dir: PathBuf,
         requested: Option<String>,
         series: Vec<super::dicom::SeriesSummary>,
+    },
+    /// The header declares more voxels than the load may build (refused before allocating).
+    #[error("{path}: field `{field}`: {dims:?} is {voxels} voxels ({}), over the cap of {max} voxels (raise max_voxels / --max-voxels if the machine has the memory)", super::limits::human_bytes(.voxels * 4))]
+    TooLarge {
+        path: PathBuf,
+        field: String,
+        dims: [usize; 3],
+        voxels: u128,
+        max: u64,
     },
     /// The slices of a series do not form a regular grid (gaps, duplicates, mixed geometry).
     #[error("{dir}: series {series_uid}: {message}")]
@@ -118,13 +128,25 @@ pub fn load(path: &Path) -> Result<Volume, VolumeIoError> {
 /// Like [`load`], with the Series Instance UID to pick from a DICOM folder holding several
 /// series (ignored for other formats).
 pub fn load_with(path: &Path, series: Option<&str>) -> Result<Volume, VolumeIoError> {
+    load_opts(
+        path,
+        &LoadOptions {
+            series,
+            ..LoadOptions::default()
+        },
+    )
+}
+
+/// Like [`load`], with every option: the DICOM series, the voxel cap and how files are
+/// opened.
+pub fn load_opts(path: &Path, opts: &LoadOptions<'_>) -> Result<Volume, VolumeIoError> {
     if path.is_dir() {
-        return super::dicom::read_series(path, series);
+        return super::dicom::read_series_opts(path, opts);
     }
     match Format::from_path(path) {
-        Some(Format::Nrrd) => super::nrrd::read(path),
-        Some(Format::MetaImage) => super::metaimage::read(path),
-        Some(Format::Nifti) => super::nifti::read(path),
+        Some(Format::Nrrd) => super::nrrd::read_opts(path, opts),
+        Some(Format::MetaImage) => super::metaimage::read_opts(path, opts),
+        Some(Format::Nifti) => super::nifti::read_opts(path, opts),
         None => Err(VolumeIoError::UnknownFormat {
             path: path.to_path_buf(),
         }),

@@ -13,6 +13,7 @@ use std::path::Path;
 use flate2::write::ZlibEncoder;
 
 use super::io::{build, field_err, io_err, VolumeIoError};
+use super::limits::LoadOptions;
 use super::metaimage_header::{parse_header, parse_type, Fields, HEADER_LIMIT};
 use super::nrrd::SampleType;
 use super::orient;
@@ -41,7 +42,12 @@ impl Default for WriteOptions {
 }
 
 pub fn read(path: &Path) -> Result<Volume, VolumeIoError> {
-    let prefix = rawdata::read_prefix(path, HEADER_LIMIT + 1)?;
+    read_opts(path, &LoadOptions::default())
+}
+
+/// Reads with the voxel cap and file access of `opts`; every file is opened through it.
+pub fn read_opts(path: &Path, opts: &LoadOptions<'_>) -> Result<Volume, VolumeIoError> {
+    let prefix = rawdata::read_prefix(path, HEADER_LIMIT + 1, opts)?;
     let eof = prefix.len() as u64 <= HEADER_LIMIT;
     let header = parse_header(path, &prefix, eof)?;
     let fs = Fields { path, h: &header };
@@ -187,14 +193,7 @@ pub fn read(path: &Path) -> Result<Volume, VolumeIoError> {
         (rawdata::sibling(path, &f.value), start)
     };
 
-    let count = rawdata::sample_count(dims).ok_or_else(|| {
-        field_err(
-            path,
-            "DimSize",
-            None,
-            format!("{dims:?} overflows the sample count"),
-        )
-    })?;
+    let count = opts.check_voxels(path, "DimSize", dims)?;
     let payload = Payload {
         file,
         start,
@@ -209,7 +208,7 @@ pub fn read(path: &Path) -> Result<Volume, VolumeIoError> {
         big_endian,
         count,
     };
-    let mut data = rawdata::read_samples(&payload)?;
+    let mut data = rawdata::read_samples(&payload, opts)?;
     orient::apply_flips(&mut data, dims, spacing, &mut origin, flip);
     build(path, dims, spacing, origin, data)
 }

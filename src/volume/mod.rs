@@ -3,6 +3,7 @@
 pub mod crop;
 pub mod dicom;
 pub mod io;
+pub mod limits;
 pub mod metaimage;
 mod metaimage_header;
 pub mod nifti;

@@ -8,12 +8,15 @@
 //! - Frame: NIfTI's world is RAS; it is turned into LPS (x and y negated, a rotation, not a
 //!   mirror) so a scan reads the same from NIfTI as from its DICOM series.
 
+use std::io::{BufRead, Read};
 use std::path::Path;
 
-use nifti::{IntoNdArray, NiftiHeader, NiftiObject, ReaderOptions};
+use flate2::read::GzDecoder;
+use nifti::{InMemNiftiObject, IntoNdArray, NiftiHeader, NiftiObject};
 
 use super::dicom::axes::{axis_map, place};
 use super::io::{build, VolumeIoError};
+use super::limits::LoadOptions;
 use super::Volume;
 
 fn field(path: &Path, field: &str, message: impl Into<String>) -> VolumeIoError {
@@ -24,22 +27,142 @@ fn field(path: &Path, field: &str, message: impl Into<String>) -> VolumeIoError 
     }
 }
 
+/// Size of a NIfTI-1 header, and of the extender that follows it.
+const HEADER_BYTES: usize = 348;
+const EXTENDER_BYTES: usize = 4;
+
 /// Reads a `.nii` or `.nii.gz` file.
 pub fn read(path: &Path) -> Result<Volume, VolumeIoError> {
-    if !path.exists() {
-        return Err(VolumeIoError::Io {
+    read_opts(path, &LoadOptions::default())
+}
+
+/// Reads with the voxel cap and file access of `opts`.
+///
+/// The file is decoded here rather than by the crate's file reader, which trusts what it is
+/// given: `sizeof_hdr` must be 348, the samples start at `vox_offset` (the crate reads them
+/// right after the extender when there are no extensions, shifting the volume by the
+/// padding), the declared size is checked against the cap before the samples are read, and
+/// a gzip stream must end with its CRC trailer.
+pub fn read_opts(path: &Path, opts: &LoadOptions<'_>) -> Result<Volume, VolumeIoError> {
+    let io = super::io::io_err;
+    let mut file = std::io::BufReader::new(opts.open(path)?);
+    let gzip = file
+        .fill_buf()
+        .map_err(io(path))?
+        .starts_with(&[0x1f, 0x8b]);
+    let mut stream: Box<dyn Read + '_> = if gzip {
+        Box::new(GzDecoder::new(file))
+    } else {
+        Box::new(file)
+    };
+    let data_err = |what: &str, e: std::io::Error| VolumeIoError::Data {
+        path: path.to_path_buf(),
+        message: format!("{what}: {e}"),
+    };
+    let mut head = Vec::with_capacity(HEADER_BYTES + EXTENDER_BYTES);
+    (&mut stream)
+        .take((HEADER_BYTES + EXTENDER_BYTES) as u64)
+        .read_to_end(&mut head)
+        .map_err(|e| data_err("cannot read as NIfTI", e))?;
+    if head.len() < HEADER_BYTES {
+        return Err(VolumeIoError::Data {
             path: path.to_path_buf(),
-            source: std::io::Error::new(std::io::ErrorKind::NotFound, "no such file"),
+            message: format!(
+                "cannot read as NIfTI: {} bytes, shorter than a header",
+                head.len()
+            ),
         });
     }
-    let obj = ReaderOptions::new()
-        .read_file(path)
-        .map_err(|e| VolumeIoError::Data {
+    let sizeof_hdr = [head[0], head[1], head[2], head[3]];
+    let (le, be) = (
+        i32::from_le_bytes(sizeof_hdr),
+        i32::from_be_bytes(sizeof_hdr),
+    );
+    if le != HEADER_BYTES as i32 && be != HEADER_BYTES as i32 {
+        return Err(field(
+            path,
+            "sizeof_hdr",
+            format!("{le}: a NIfTI-1 header is {HEADER_BYTES} bytes (NIfTI-2 is not supported)"),
+        ));
+    }
+    let header =
+        NiftiHeader::from_reader(&head[..HEADER_BYTES]).map_err(|e| VolumeIoError::Data {
             path: path.to_path_buf(),
             message: format!("cannot read as NIfTI: {}", super::dicom::error_chain(&e)),
         })?;
-    let header = obj.header().clone();
+    if &header.magic != b"n+1\0" {
+        return Err(field(
+            path,
+            "magic",
+            format!(
+                "{:?}: only single-file NIfTI-1 (`n+1`) is supported",
+                String::from_utf8_lossy(&header.magic)
+            ),
+        ));
+    }
     let dims = dims(path, &header)?;
+    let voxels = opts.check_voxels(path, "dim", dims)?;
+    let vox = header.vox_offset;
+    let min_offset = (HEADER_BYTES + EXTENDER_BYTES) as f32;
+    if !(vox.is_finite() && vox >= min_offset && vox.fract() == 0.0 && vox < 1e12) {
+        return Err(field(
+            path,
+            "vox_offset",
+            format!("{vox}: must be a whole number of bytes ≥ {min_offset}"),
+        ));
+    }
+    let bytes_per = usize::try_from(header.bitpix / 8)
+        .ok()
+        .filter(|&b| b > 0 && header.bitpix % 8 == 0)
+        .ok_or_else(|| {
+            field(
+                path,
+                "bitpix",
+                format!("{} is not a whole number of bytes", header.bitpix),
+            )
+        })?;
+    let sample_bytes = voxels
+        .checked_mul(bytes_per)
+        .ok_or_else(|| field(path, "dim", format!("{dims:?} overflows the sample size")))?;
+    // Padding (and any extensions) up to vox_offset are skipped; the crate gets the header,
+    // an empty extender and the samples.
+    let skip = vox as u64 - (HEADER_BYTES + EXTENDER_BYTES) as u64;
+    let skipped = std::io::copy(&mut (&mut stream).take(skip), &mut std::io::sink())
+        .map_err(|e| data_err("corrupt data", e))?;
+    if head.len() < HEADER_BYTES + EXTENDER_BYTES || skipped < skip {
+        return Err(VolumeIoError::Data {
+            path: path.to_path_buf(),
+            message: format!("truncated: the file ends before vox_offset {vox}"),
+        });
+    }
+    let mut bytes = Vec::new();
+    bytes
+        .try_reserve_exact(HEADER_BYTES + EXTENDER_BYTES + sample_bytes)
+        .map_err(|e| field(path, "dim", format!("{dims:?}: cannot allocate: {e}")))?;
+    bytes.extend_from_slice(&head[..HEADER_BYTES]);
+    bytes.extend_from_slice(&[0; EXTENDER_BYTES]);
+    let got = (&mut stream)
+        .take(sample_bytes as u64)
+        .read_to_end(&mut bytes)
+        .map_err(|e| data_err("corrupt data", e))?;
+    if got < sample_bytes {
+        return Err(VolumeIoError::Data {
+            path: path.to_path_buf(),
+            message: format!(
+                "truncated: {got} bytes of samples after vox_offset {vox}, {sample_bytes} declared ({dims:?} × {bytes_per} bytes)"
+            ),
+        });
+    }
+    if gzip {
+        // Reading to the end makes the decoder check the CRC and length trailer.
+        std::io::copy(&mut stream, &mut std::io::sink())
+            .map_err(|e| data_err("gzip stream (its CRC trailer is checked)", e))?;
+    }
+    let obj = InMemNiftiObject::from_reader(&bytes[..]).map_err(|e| VolumeIoError::Data {
+        path: path.to_path_buf(),
+        message: format!("cannot read as NIfTI: {}", super::dicom::error_chain(&e)),
+    })?;
+    let header = obj.header().clone();
     let (vectors, first) = affine(path, &header)?;
     let map = axis_map(vectors).map_err(|m| field(path, affine_field(&header), m))?;
     for (name, v) in [
@@ -59,8 +182,7 @@ pub fn read(path: &Path) -> Result<Volume, VolumeIoError> {
         })?;
     // The crate builds the array in Fortran order: the raw buffer is x fastest, as ours.
     let (data, offset) = array.into_raw_vec_and_offset();
-    let expected: usize = dims.iter().product();
-    if offset.unwrap_or(0) != 0 || data.len() != expected {
+    if offset.unwrap_or(0) != 0 || data.len() != voxels {
         return Err(VolumeIoError::Data {
             path: path.to_path_buf(),
             message: format!("{} samples for dimensions {dims:?}", data.len()),

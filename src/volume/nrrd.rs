@@ -11,6 +11,7 @@ use std::path::{Path, PathBuf};
 use flate2::write::GzEncoder;
 
 use super::io::{build, field_err, io_err, VolumeIoError};
+use super::limits::LoadOptions;
 use super::nrrd_header::{geometry, read_header, shorten, Geometry, Header};
 use super::orient;
 use super::rawdata::{self, Compression, Payload, Start};
@@ -55,7 +56,12 @@ impl Default for WriteOptions {
 }
 
 pub fn read(path: &Path) -> Result<Volume, VolumeIoError> {
-    let header = read_header(path)?;
+    read_opts(path, &LoadOptions::default())
+}
+
+/// Reads with the voxel cap and file access of `opts`; every file is opened through it.
+pub fn read_opts(path: &Path, opts: &LoadOptions<'_>) -> Result<Volume, VolumeIoError> {
+    let header = read_header(path, opts)?;
     let Geometry {
         dims,
         scalar,
@@ -66,14 +72,7 @@ pub fn read(path: &Path) -> Result<Volume, VolumeIoError> {
         mut origin,
     } = geometry(path, &header)?;
     let get = |name: &str| header.fields.get(name);
-    let count = rawdata::sample_count(dims).ok_or_else(|| {
-        field_err(
-            path,
-            "sizes",
-            None,
-            format!("{dims:?} overflows the sample count"),
-        )
-    })?;
+    let count = opts.check_voxels(path, "sizes", dims)?;
     let (file, base) = data_location(path, &header)?;
     let line_skip = match get("line skip") {
         Some(f) => f.value.parse::<u64>().map_err(|_| {
@@ -87,7 +86,7 @@ pub fn read(path: &Path) -> Result<Volume, VolumeIoError> {
         None => 0,
     };
     let base = if line_skip > 0 {
-        skip_lines(&file, base, line_skip)?
+        skip_lines(&file, base, line_skip, opts)?
     } else {
         base
     };
@@ -133,7 +132,7 @@ pub fn read(path: &Path) -> Result<Volume, VolumeIoError> {
         big_endian,
         count,
     };
-    let mut data = rawdata::read_samples(&payload)?;
+    let mut data = rawdata::read_samples(&payload, opts)?;
     orient::apply_flips(&mut data, dims, spacing, &mut origin, flip);
     build(path, dims, spacing, origin, data)
 }
@@ -173,9 +172,14 @@ fn data_location(path: &Path, header: &Header) -> Result<(PathBuf, u64), VolumeI
 }
 
 /// The offset just past `n` newlines from `base` in `file`, scanning without keeping lines.
-fn skip_lines(file: &Path, base: u64, n: u64) -> Result<u64, VolumeIoError> {
+fn skip_lines(
+    file: &Path,
+    base: u64,
+    n: u64,
+    opts: &LoadOptions<'_>,
+) -> Result<u64, VolumeIoError> {
     use std::io::{BufRead, Seek, SeekFrom};
-    let f = std::fs::File::open(file).map_err(io_err(file))?;
+    let f = opts.open(file)?;
     let mut r = std::io::BufReader::new(f);
     r.seek(SeekFrom::Start(base)).map_err(io_err(file))?;
     let mut pos = base;

@@ -5,6 +5,7 @@ use std::collections::HashMap;
 use std::path::Path;
 
 use super::io::{field_err, header_err, VolumeIoError};
+use super::limits::LoadOptions;
 use super::orient;
 use super::rawdata::{self, Compression, Scalar};
 
@@ -207,8 +208,8 @@ pub(super) struct Geometry {
 }
 
 /// Reads and parses the header of `path` (a `.nrrd` or `.nhdr`).
-pub(super) fn read_header(path: &Path) -> Result<Header, VolumeIoError> {
-    let prefix = rawdata::read_prefix(path, HEADER_LIMIT + 1)?;
+pub(super) fn read_header(path: &Path, opts: &LoadOptions<'_>) -> Result<Header, VolumeIoError> {
+    let prefix = rawdata::read_prefix(path, HEADER_LIMIT + 1, opts)?;
     let eof = prefix.len() as u64 <= HEADER_LIMIT;
     parse_header(path, &prefix, eof)
 }

@@ -5,13 +5,13 @@
 //! buffer of that size is allocated, so a corrupted header cannot make us allocate absurd
 //! amounts of memory.
 
-use std::fs::File;
 use std::io::{self, Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 
 use flate2::read::{MultiGzDecoder, ZlibDecoder};
 
 use super::io::VolumeIoError;
+use super::limits::LoadOptions;
 use super::nrrd::SampleType;
 
 /// A scalar type as it can appear on disk (reading accepts more types than writing).
@@ -126,10 +126,10 @@ pub(crate) fn payload_bytes(
 }
 
 /// Reads and decodes the payload into `count` f32 samples, in file order.
-pub(crate) fn read_samples(p: &Payload) -> Result<Vec<f32>, VolumeIoError> {
+pub(crate) fn read_samples(p: &Payload, opts: &LoadOptions<'_>) -> Result<Vec<f32>, VolumeIoError> {
     let path = p.file.as_path();
     let expected = payload_bytes(path, p.count, p.scalar)?;
-    let mut file = File::open(path).map_err(|e| io_err(path, e))?;
+    let mut file = opts.open(path)?;
     let file_len = file.metadata().map_err(|e| io_err(path, e))?.len();
     let start = match p.start {
         Start::At(s) => s,
@@ -356,11 +356,6 @@ pub(crate) fn write_samples(
     Ok(())
 }
 
-/// Product of three dimensions, refusing overflow.
-pub(crate) fn sample_count(dims: [usize; 3]) -> Option<usize> {
-    dims[0].checked_mul(dims[1])?.checked_mul(dims[2])
-}
-
 /// Resolves a data file named in a header, relative to the header's directory.
 pub(crate) fn sibling(header: &Path, name: &str) -> PathBuf {
     let p = Path::new(name);
@@ -372,8 +367,12 @@ pub(crate) fn sibling(header: &Path, name: &str) -> PathBuf {
 }
 
 /// Reads the start of a header file (at most `limit` bytes) for the text parsers.
-pub(crate) fn read_prefix(path: &Path, limit: u64) -> Result<Vec<u8>, VolumeIoError> {
-    let file = File::open(path).map_err(|e| io_err(path, e))?;
+pub(crate) fn read_prefix(
+    path: &Path,
+    limit: u64,
+    opts: &LoadOptions<'_>,
+) -> Result<Vec<u8>, VolumeIoError> {
+    let file = opts.open(path)?;
     let mut buf = Vec::new();
     file.take(limit)
         .read_to_end(&mut buf)

@@ -28,7 +28,7 @@ fn phantom_hu(p: [f64; 3]) -> f64 {
 
 /// How one synthetic series is written.
 #[derive(Clone)]
-struct SeriesSpec {
+pub(crate) struct SeriesSpec {
     series_uid: String,
     description: String,
     columns: usize,
@@ -43,7 +43,7 @@ struct SeriesSpec {
 }
 
 impl SeriesSpec {
-    fn axial(uid: &str, slices: usize) -> Self {
+    pub(crate) fn axial(uid: &str, slices: usize) -> Self {
         let (sz, z0) = (1.25, 30.0);
         SeriesSpec {
             series_uid: uid.to_string(),
@@ -185,7 +185,7 @@ fn write_object(obj: InMemDicomObject, ts: &str, path: &Path) {
 
 /// Writes every slice of `spec` into `dir` under shuffled, meaningless names, with Instance
 /// Numbers that run against the slice order. Returns the file of each slice, in slice order.
-fn write_series(spec: &SeriesSpec, dir: &Path, seed: u64) -> Vec<PathBuf> {
+pub(crate) fn write_series(spec: &SeriesSpec, dir: &Path, seed: u64) -> Vec<PathBuf> {
     let n = spec.positions.len();
     let mut names: Vec<usize> = (0..n).collect();
     names.shuffle(&mut rand_pcg::Pcg64::seed_from_u64(seed));
@@ -438,7 +438,12 @@ fn close_f32(a: [f64; 3], b: [f64; 3]) -> bool {
 
 /// Writes int16 samples (x fastest) with the `nifti` crate's writer, then sets
 /// scl_slope/scl_inter in the header bytes: the writer always stores slope 1, intercept 0.
-fn write_nifti(path: &Path, dims: [usize; 3], stored: Vec<i16>, header: &nifti::NiftiHeader) {
+pub(crate) fn write_nifti(
+    path: &Path,
+    dims: [usize; 3],
+    stored: Vec<i16>,
+    header: &nifti::NiftiHeader,
+) {
     use ndarray::ShapeBuilder;
     use std::io::{Read, Write};
     let arr = ndarray::Array3::from_shape_vec((dims[0], dims[1], dims[2]).f(), stored).unwrap();

@@ -5,7 +5,10 @@
 
 use std::path::Path;
 
+use dicom_object::file::ReadPreamble;
 use dicom_object::OpenFileOptions;
+
+use crate::volume::limits::LoadOptions;
 use dicom_pixeldata::{PixelDecoder, PixelRepresentation};
 
 use super::scan::{chain, dicom_err, SliceHeader};
@@ -50,10 +53,13 @@ pub(crate) fn decode_into(
     rows: usize,
     columns: usize,
     out: &mut [f32],
+    opts: &LoadOptions<'_>,
 ) -> Result<(), VolumeIoError> {
     let path: &Path = &slice.path;
+    let file = std::io::BufReader::new(opts.open(path)?);
     let obj = OpenFileOptions::new()
-        .open_file(path)
+        .read_preamble(ReadPreamble::Always)
+        .from_reader(file)
         .map_err(|e| dicom_err(path, format!("cannot read the pixel data: {}", chain(&e))))?;
     let ts = slice.transfer_syntax.as_str();
     let px = obj.decode_pixel_data().map_err(|e| {

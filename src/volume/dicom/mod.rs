@@ -19,6 +19,7 @@ use std::path::Path;
 use rayon::prelude::*;
 
 use super::io::{build, VolumeIoError};
+use super::limits::LoadOptions;
 use super::Volume;
 pub(crate) use scan::chain as error_chain;
 use scan::SliceHeader;
@@ -71,7 +72,7 @@ fn summaries(groups: &BTreeMap<String, Vec<SliceHeader>>) -> Vec<SeriesSummary> 
 
 /// The series in a DICOM folder, ordered by UID.
 pub fn list_series(dir: &Path) -> Result<Vec<SeriesSummary>, VolumeIoError> {
-    let headers = scan::read_headers(&scan::slice_files(dir)?)?;
+    let headers = scan::read_headers(&scan::slice_files(dir)?, &LoadOptions::default())?;
     Ok(summaries(&group(headers)))
 }
 
@@ -83,7 +84,20 @@ pub fn list_series(dir: &Path) -> Result<Vec<SeriesSummary>, VolumeIoError> {
 /// Rescale Intercept (HU for CT), slice by slice. The origin is the patient position of the
 /// voxel that ends up first.
 pub fn read_series(dir: &Path, series: Option<&str>) -> Result<Volume, VolumeIoError> {
-    let headers = scan::read_headers(&scan::slice_files(dir)?)?;
+    read_series_opts(
+        dir,
+        &LoadOptions {
+            series,
+            ..LoadOptions::default()
+        },
+    )
+}
+
+/// Like [`read_series`] with the series, voxel cap and file access of `opts`: every slice is
+/// opened through it, and the stack's size is checked before the volume is allocated.
+pub fn read_series_opts(dir: &Path, opts: &LoadOptions<'_>) -> Result<Volume, VolumeIoError> {
+    let series = opts.series;
+    let headers = scan::read_headers(&scan::slice_files(dir)?, opts)?;
     let mut groups = group(headers);
     let chosen = match series {
         Some(uid) => groups.remove(uid.trim()),
@@ -101,20 +115,14 @@ pub fn read_series(dir: &Path, series: Option<&str>) -> Result<Volume, VolumeIoE
     let (rows, columns) = (stack.rows, stack.columns);
     let n = stack.slices.len();
     let slab = rows * columns;
-    let len = slab
-        .checked_mul(n)
-        .ok_or_else(|| VolumeIoError::SeriesGeometry {
-            dir: dir.to_path_buf(),
-            series_uid: stack.slices[0].series_uid.clone(),
-            message: format!("{columns}×{rows}×{n} voxels do not fit in memory"),
-        })?;
+    let len = opts.check_voxels(dir, "Rows × Columns × slices", [columns, rows, n])?;
     let mut data = vec![0.0f32; len];
     // Every slice is tried; the first failure in stacking order is reported, whatever the
     // thread count.
     let results: Vec<Result<(), VolumeIoError>> = data
         .par_chunks_mut(slab)
         .zip(stack.slices.par_iter())
-        .map(|(out, slice)| decode::decode_into(slice, rows, columns, out))
+        .map(|(out, slice)| decode::decode_into(slice, rows, columns, out, opts))
         .collect();
     results.into_iter().collect::<Result<(), _>>()?;
     let placed = axes::place(data, [columns, rows, n], &stack.map, stack.first);

@@ -4,7 +4,10 @@
 use std::path::{Path, PathBuf};
 
 use dicom_dictionary_std::{tags, uids};
+use dicom_object::file::ReadPreamble;
 use dicom_object::{DefaultDicomObject, OpenFileOptions, Tag};
+
+use crate::volume::limits::LoadOptions;
 use rayon::prelude::*;
 
 use crate::volume::io::VolumeIoError;
@@ -118,9 +121,12 @@ pub(crate) fn slice_files(dir: &Path) -> Result<Vec<PathBuf>, VolumeIoError> {
 
 /// Reads the headers of all `files` in parallel; the first failure (in file-name order) is
 /// reported. Directory objects met under another name are dropped.
-pub(crate) fn read_headers(files: &[PathBuf]) -> Result<Vec<SliceHeader>, VolumeIoError> {
+pub(crate) fn read_headers(
+    files: &[PathBuf],
+    opts: &LoadOptions<'_>,
+) -> Result<Vec<SliceHeader>, VolumeIoError> {
     let read: Vec<Result<Option<SliceHeader>, VolumeIoError>> =
-        files.par_iter().map(|p| read_header(p)).collect();
+        files.par_iter().map(|p| read_header(p, opts)).collect();
     let mut out = Vec::with_capacity(read.len());
     for r in read {
         if let Some(h) = r? {
@@ -130,10 +136,12 @@ pub(crate) fn read_headers(files: &[PathBuf]) -> Result<Vec<SliceHeader>, Volume
     Ok(out)
 }
 
-fn read_header(path: &Path) -> Result<Option<SliceHeader>, VolumeIoError> {
+fn read_header(path: &Path, opts: &LoadOptions<'_>) -> Result<Option<SliceHeader>, VolumeIoError> {
+    let file = std::io::BufReader::new(opts.open(path)?);
     let obj = OpenFileOptions::new()
         .read_until(tags::PIXEL_DATA)
-        .open_file(path)
+        .read_preamble(ReadPreamble::Always)
+        .from_reader(file)
         .map_err(|e| {
             dicom_err(
                 path,
