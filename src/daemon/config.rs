@@ -22,6 +22,7 @@
 //! [storage]
 //! data_dir = "/var/lib/isomill"
 //! input_dirs = ["/srv/ct"]     # volumes and G-code may only come from here
+//! max_voxels = 268435456       # optional; default: a quarter of the memory / 4 bytes
 //!
 //! [api]
 //! socket = "/run/isomill/api.sock"
@@ -31,6 +32,8 @@
 //! [api.tcp]                    # optional; loopback unless allow_remote = true
 //! listen = "127.0.0.1:7878"
 //! token_file = "/etc/isomill/token"   # or token = "…" (16+ characters)
+//! auth_timeout_ms = 5000       # optional: a client that has not shown the token is closed
+//! max_connections = 64         # optional: TCP clients served at once; more are refused
 //!
 //! [timing]                     # all optional, milliseconds
 //! status_poll_ms = 200
@@ -121,6 +124,8 @@ pub struct StorageSettings {
     pub data_dir: PathBuf,
     /// Directories input volumes and G-code files may come from (canonical paths).
     pub input_dirs: Vec<PathBuf>,
+    /// Largest volume a render job may load, in voxels (see `volume::limits`).
+    pub max_voxels: u64,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -137,6 +142,10 @@ pub struct ApiSettings {
 pub struct TcpSettings {
     pub listen: SocketAddr,
     pub token: String,
+    /// How long a client may take to present the token before it is closed.
+    pub auth_timeout: Duration,
+    /// TCP clients served at once; a client beyond is refused at once.
+    pub max_connections: usize,
 }
 
 impl fmt::Debug for TcpSettings {
@@ -145,6 +154,8 @@ impl fmt::Debug for TcpSettings {
         f.debug_struct("TcpSettings")
             .field("listen", &self.listen)
             .field("token", &"<redacted>")
+            .field("auth_timeout", &self.auth_timeout)
+            .field("max_connections", &self.max_connections)
             .finish()
     }
 }
@@ -211,6 +222,7 @@ struct RawStorage {
     data_dir: PathBuf,
     #[serde(default)]
     input_dirs: Vec<PathBuf>,
+    max_voxels: Option<i64>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -235,6 +247,8 @@ struct RawTcp {
     allow_remote: bool,
     token: Option<String>,
     token_file: Option<PathBuf>,
+    auth_timeout_ms: Option<i64>,
+    max_connections: Option<i64>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -417,6 +431,11 @@ fn validate(raw: RawConfig, file: &Path, base: &Path) -> Result<Settings, Config
         }
         input_dirs.push(canon);
     }
+    let max_voxels = match raw.storage.max_voxels {
+        None => crate::volume::limits::default_max_voxels(),
+        Some(n) if n >= 1 => n as u64,
+        Some(n) => return Err(c.err("storage.max_voxels", format!("must be at least 1, got {n}"))),
+    };
 
     if raw.api.socket.as_os_str().is_empty() {
         return Err(c.err("api.socket", "must not be empty"));
@@ -497,6 +516,7 @@ fn validate(raw: RawConfig, file: &Path, base: &Path) -> Result<Settings, Config
         storage: StorageSettings {
             data_dir,
             input_dirs,
+            max_voxels,
         },
         api: ApiSettings {
             socket: c.abs(&raw.api.socket),
@@ -556,5 +576,26 @@ fn check_tcp(c: &Checker<'_>, t: RawTcp) -> Result<TcpSettings, ConfigError> {
             format!("must be at least {MIN_TOKEN_LEN} characters without spaces"),
         ));
     }
-    Ok(TcpSettings { listen, token })
+    let auth_timeout = c.millis(
+        "api.tcp.auth_timeout_ms",
+        t.auth_timeout_ms,
+        5000,
+        (10, 600_000),
+    )?;
+    let max_connections = match t.max_connections {
+        None => 64,
+        Some(n) if (1..=10_000).contains(&n) => n as usize,
+        Some(n) => {
+            return Err(c.err(
+                "api.tcp.max_connections",
+                format!("must be between 1 and 10000, got {n}"),
+            ))
+        }
+    };
+    Ok(TcpSettings {
+        listen,
+        token,
+        auth_timeout,
+        max_connections,
+    })
 }

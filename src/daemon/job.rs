@@ -8,7 +8,7 @@ use glam::DVec3;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use super::paths::{check_input, PathError};
+use super::paths::{check_input, check_input_kind, Kind, PathError};
 use super::tool::ToolSpec;
 use crate::render::{Interpolant, RenderSettings, Search};
 
@@ -112,7 +112,12 @@ fn default_tol() -> f64 {
 #[serde(tag = "kind", rename_all = "lowercase")]
 pub enum JobSource {
     Render {
+        /// The volume as submitted (a file, or a DICOM series folder).
         volume: PathBuf,
+        /// Whether the job directory holds the copy made at submit (`inputs::VOLUME_COPY`),
+        /// which is what the job renders. Jobs journalled without it read `volume` itself.
+        #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+        copied: bool,
         tool: String,
         render: RenderSpec,
         placement: PlacementSpec,
@@ -165,12 +170,7 @@ pub fn parse_job(
         error,
     };
     let name = jf.name.clone().unwrap_or_default();
-    if name.len() > 200 || name.chars().any(|c| c.is_control()) {
-        return Err(ferr(
-            "name",
-            "at most 200 characters, no control characters".into(),
-        ));
-    }
+    super::fields::name("name", &name).map_err(|e| ferr("name", e.message))?;
     match (&jf.volume, &jf.gcode) {
         (Some(_), Some(_)) => Err(ferr("gcode", "give volume or gcode, not both".into())),
         (None, None) => Err(ferr(
@@ -192,7 +192,8 @@ pub fn parse_job(
             Ok((name, JobSource::Gcode { path }))
         }
         (Some(v), None) => {
-            let volume = check_input(v, ctx.base, ctx.input_dirs).map_err(|e| perr("volume", e))?;
+            let volume = check_input_kind(v, ctx.base, ctx.input_dirs, Kind::FileOrDir)
+                .map_err(|e| perr("volume", e))?;
             let tool = jf.tool.clone().ok_or_else(|| {
                 ferr(
                     "tool",
@@ -237,6 +238,7 @@ pub fn parse_job(
                 name,
                 JobSource::Render {
                     volume,
+                    copied: false,
                     tool,
                     render,
                     placement,

@@ -9,6 +9,8 @@ pub mod background;
 pub mod bounds;
 pub mod client;
 pub mod config;
+pub mod fields;
+pub mod inputs;
 pub mod job;
 pub mod journal;
 pub mod link;
@@ -16,6 +18,7 @@ pub mod lock;
 pub mod paths;
 pub mod planning;
 pub mod program;
+pub mod ratelimit;
 pub mod resume;
 pub mod runner;
 pub mod serial;
@@ -218,8 +221,41 @@ impl Daemon {
         .await
         .map_err(|e| e.to_string())?;
         let (name, source, text) = checked?;
+        let settings = self.settings.clone();
+        let (source, staged) = tokio::task::spawn_blocking(move || {
+            let st = &settings.storage;
+            let staged = inputs::stage(
+                &source,
+                &st.data_dir.join("jobs"),
+                &st.input_dirs,
+                st.max_voxels,
+            )?;
+            let source = match source {
+                JobSource::Render {
+                    volume,
+                    tool,
+                    render,
+                    placement,
+                    toolpath,
+                    ..
+                } => JobSource::Render {
+                    volume,
+                    copied: true,
+                    tool,
+                    render,
+                    placement,
+                    toolpath,
+                },
+                other => other,
+            };
+            Ok::<_, String>((source, staged))
+        })
+        .await
+        .map_err(|e| e.to_string())??;
         let rec = self
-            .with_store(move |s| s.submit(name, source, text.as_deref(), 0))
+            .with_store(move |s| {
+                s.submit_with(name, source, text.as_deref(), 0, Some(staged.dir()))
+            })
             .await
             .map_err(|e| e.to_string())?;
         self.publish_job(&rec);
@@ -229,6 +265,9 @@ impl Daemon {
 
     /// Answers one request (all but `subscribe`, which the connection handles).
     pub async fn handle(&self, req: Request) -> Value {
+        if let Err(e) = fields::check_request(&req) {
+            return api::error(e);
+        }
         match self.handle_inner(req).await {
             Ok(v) => api::ok(v),
             Err(e) => api::error(e),
@@ -279,14 +318,8 @@ impl Daemon {
                 }
                 self.mill(MillCommand::Unlock)
             }
-            Request::Override { feed } => {
-                if feed == 0 || feed.abs() > 100 {
-                    return Err(format!(
-                        "override feed: {feed}: give a change of ±1..=100 percent"
-                    ));
-                }
-                self.mill(MillCommand::FeedOverride(feed))
-            }
+            // The range is checked with the other fields (`fields::check_request`).
+            Request::Override { feed } => self.mill(MillCommand::FeedOverride(feed)),
             Request::Abort => {
                 let active = self
                     .with_store(|st| Ok(st.active().map(|j| j.id)))

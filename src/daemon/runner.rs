@@ -132,6 +132,7 @@ async fn stages(d: &Arc<Daemon>, id: u64) -> Result<(), Stop> {
     let mut stock = None;
     if let JobSource::Render {
         volume,
+        copied,
         tool,
         render,
         placement,
@@ -139,7 +140,18 @@ async fn stages(d: &Arc<Daemon>, id: u64) -> Result<(), Stop> {
     } = &rec.source
     {
         stage(d, id, Stage::Rendering).await?;
-        let (map, stats) = render_stage(volume.clone(), render.clone(), dir.clone()).await?;
+        // The copy made at submit; a job journalled before copies existed reads its volume
+        // through the same containment check.
+        let source = if *copied {
+            dir.join(super::inputs::VOLUME_COPY)
+        } else {
+            volume.clone()
+        };
+        let limits = (
+            d.settings.storage.input_dirs.clone(),
+            d.settings.storage.max_voxels,
+        );
+        let (map, stats) = render_stage(source, limits, render.clone(), dir.clone()).await?;
         stage(d, id, Stage::Planning).await?;
         let tool = d
             .settings
@@ -223,8 +235,12 @@ pub fn envelope(m: &super::config::MachineSettings) -> MachineEnvelope {
     MachineEnvelope::from_grbl(m.travel_mm, [0.0; 3])
 }
 
+/// Renders on a blocking thread; `limits` are the input directories (with the job's own
+/// directory) the volume may come from and the voxel cap. A panic there ends in the
+/// task's join error, which fails the job (see [`blocking`]), never the daemon.
 async fn render_stage(
     volume: PathBuf,
+    limits: (Vec<PathBuf>, u64),
     spec: RenderSpec,
     dir: PathBuf,
 ) -> Result<(DepthMap, RenderStats), Stop> {
@@ -232,7 +248,17 @@ async fn render_stage(
         let settings = spec
             .to_settings()
             .map_err(|(f, m)| format!("render.{f}: {m}"))?;
-        let vol = crate::volume::io::load(&volume).map_err(|e| e.to_string())?;
+        let (mut allowed, max_voxels) = limits;
+        if let Ok(own) = std::fs::canonicalize(&dir) {
+            allowed.push(own);
+        }
+        let access = super::paths::Contained { allowed: &allowed };
+        let opts = crate::volume::limits::LoadOptions {
+            series: None,
+            max_voxels,
+            access: &access,
+        };
+        let vol = crate::volume::io::load_opts(&volume, &opts).map_err(|e| e.to_string())?;
         let (map, stats) =
             crate::render::render(&vol, &settings, None).map_err(|e| e.to_string())?;
         write_outputs(&map, &dir)?;

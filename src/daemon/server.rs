@@ -1,14 +1,22 @@
 //! The API listeners: a Unix socket (file mode and group from the config) and an optional
 //! TCP port on which nothing is served before a valid token.
+//!
+//! TCP clients are not trusted to be polite: one that has not shown the token within
+//! `auth_timeout` is closed, at most `max_connections` are served at once (a client beyond
+//! is told so and closed, so file descriptors are left for the Unix socket and the mill),
+//! an accept that fails (e.g. out of file descriptors) is retried after a growing pause
+//! instead of in a busy loop, and the log lines of these paths are rate-limited.
 
 use std::os::unix::fs::PermissionsExt;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use std::time::Duration;
 
 use serde_json::{json, Value};
 use tokio::io::{AsyncRead, AsyncWrite, AsyncWriteExt, BufReader};
 use tokio::net::{TcpListener, UnixListener};
-use tokio::sync::{broadcast, watch};
+use tokio::sync::{broadcast, watch, OwnedSemaphorePermit, Semaphore};
+use tokio::time::Instant;
 
 use super::api::{
     self, constant_time_eq, parse_request, read_line_limited, Event, Request, RequestError,
@@ -82,7 +90,50 @@ pub async fn bind_unix(
 pub struct Listeners {
     unix: UnixListener,
     socket: PathBuf,
-    tcp: Option<(TcpListener, Arc<String>)>,
+    tcp: Option<(TcpListener, TcpPolicy)>,
+}
+
+/// What a TCP client must do and how many may be served at once.
+#[derive(Clone)]
+struct TcpPolicy {
+    auth: Auth,
+    slots: Arc<Semaphore>,
+    max: usize,
+}
+
+/// The token a connection must present first, and by when.
+#[derive(Clone)]
+pub struct Auth {
+    pub token: Arc<String>,
+    pub timeout: Duration,
+}
+
+/// Pauses after failed accepts: doubling from the first to the last, reset by a success.
+const ACCEPT_BACKOFF_MIN: Duration = Duration::from_millis(10);
+const ACCEPT_BACKOFF_MAX: Duration = Duration::from_secs(1);
+
+#[derive(Default)]
+struct Backoff {
+    next: Option<Duration>,
+    until: Option<Instant>,
+}
+
+impl Backoff {
+    fn failed(&mut self) {
+        let d = self
+            .next
+            .map_or(ACCEPT_BACKOFF_MIN, |d| (d * 2).min(ACCEPT_BACKOFF_MAX));
+        self.next = Some(d);
+        self.until = Some(Instant::now() + d);
+    }
+    fn succeeded(&mut self) {
+        *self = Backoff::default();
+    }
+    async fn wait(&self) {
+        if let Some(t) = self.until {
+            tokio::time::sleep_until(t).await;
+        }
+    }
 }
 
 impl Listeners {
@@ -90,7 +141,17 @@ impl Listeners {
         let unix = bind_unix(&api.socket, api.socket_mode, api.socket_group.as_deref()).await?;
         let tcp = match &api.tcp {
             Some(t) => match TcpListener::bind(t.listen).await {
-                Ok(l) => Some((l, Arc::new(t.token.clone()))),
+                Ok(l) => Some((
+                    l,
+                    TcpPolicy {
+                        auth: Auth {
+                            token: Arc::new(t.token.clone()),
+                            timeout: t.auth_timeout,
+                        },
+                        slots: Arc::new(Semaphore::new(t.max_connections)),
+                        max: t.max_connections,
+                    },
+                )),
                 Err(e) => {
                     remove_socket(&api.socket);
                     return Err(DaemonError::Setup(format!(
@@ -122,21 +183,53 @@ pub async fn serve(
 ) -> Result<(), DaemonError> {
     let Listeners { unix, socket, tcp } = listeners;
     tracing::info!("listening on {}", socket.display());
+    let (mut unix_backoff, mut tcp_backoff) = (Backoff::default(), Backoff::default());
     let result = loop {
         tokio::select! {
-            r = unix.accept() => match r {
-                Ok((s, _)) => { tokio::spawn(connection(d.clone(), s, None, shutdown.clone())); }
-                Err(e) => tracing::warn!("unix accept: {e}"),
+            r = async { unix_backoff.wait().await; unix.accept().await } => match r {
+                Ok((s, _)) => {
+                    unix_backoff.succeeded();
+                    tokio::spawn(connection(d.clone(), s, None, shutdown.clone()));
+                }
+                Err(e) => {
+                    unix_backoff.failed();
+                    crate::warn_limited!("unix accept", "unix accept: {e}");
+                }
             },
             r = async {
-                match &tcp { Some((l, _)) => l.accept().await, None => std::future::pending().await }
-            } => match r {
-                Ok((s, peer)) => {
-                    tracing::info!("tcp connection from {peer}");
-                    let token = tcp.as_ref().map(|(_, t)| t.clone());
-                    tokio::spawn(connection(d.clone(), s, token, shutdown.clone()));
+                match &tcp {
+                    Some((l, _)) => { tcp_backoff.wait().await; l.accept().await }
+                    None => std::future::pending().await,
                 }
-                Err(e) => tracing::warn!("tcp accept: {e}"),
+            } => match (r, &tcp) {
+                (Ok((s, peer)), Some((_, policy))) => {
+                    tcp_backoff.succeeded();
+                    match policy.slots.clone().try_acquire_owned() {
+                        Ok(permit) => {
+                            crate::info_limited!("tcp connection", "tcp connection from {peer}");
+                            tokio::spawn(tcp_connection(
+                                d.clone(),
+                                s,
+                                policy.auth.clone(),
+                                permit,
+                                shutdown.clone(),
+                            ));
+                        }
+                        Err(_) => {
+                            crate::warn_limited!(
+                                "tcp refused",
+                                "tcp connection from {peer} refused: {} clients already",
+                                policy.max
+                            );
+                            refuse(s, policy.max);
+                        }
+                    }
+                }
+                (Ok(_), None) => {}
+                (Err(e), _) => {
+                    tcp_backoff.failed();
+                    crate::warn_limited!("tcp accept", "tcp accept: {e}");
+                }
             },
             r = shutdown.changed() => {
                 if r.is_err() || *shutdown.borrow() { break Ok(()); }
@@ -145,6 +238,29 @@ pub async fn serve(
     };
     remove_socket(&socket);
     result
+}
+
+/// Tells a client over the cap why and closes, without waiting on it: a client that does
+/// not read loses the message, not a task.
+fn refuse(s: tokio::net::TcpStream, max: usize) {
+    let line = format!(
+        "{}\n",
+        api::error(format!(
+            "too many connections ({max} TCP clients already): try again later"
+        ))
+    );
+    let _ = s.try_write(line.as_bytes());
+}
+
+async fn tcp_connection(
+    d: Arc<Daemon>,
+    s: tokio::net::TcpStream,
+    auth: Auth,
+    permit: OwnedSemaphorePermit,
+    shutdown: watch::Receiver<bool>,
+) {
+    connection(d, s, Some(auth), shutdown).await;
+    drop(permit);
 }
 
 fn remove_socket(path: &Path) {
@@ -160,22 +276,38 @@ async fn send<W: AsyncWrite + Unpin>(w: &mut W, v: &Value) -> std::io::Result<()
     w.flush().await
 }
 
-/// One client. `token`: the secret this connection must present first (TCP), or `None`
-/// (Unix socket: the file mode is the access control).
+/// One client. `auth`: the secret this connection must present first, and within how long
+/// (TCP), or `None` (Unix socket: the file mode is the access control).
 pub async fn connection<S>(
     d: Arc<Daemon>,
     stream: S,
-    token: Option<Arc<String>>,
+    auth: Option<Auth>,
     mut shutdown: watch::Receiver<bool>,
 ) where
     S: AsyncRead + AsyncWrite + Unpin + Send + 'static,
 {
     let (r, mut w) = tokio::io::split(stream);
     let mut r = BufReader::new(r);
-    let mut authed = token.is_none();
+    let mut authed = auth.is_none();
+    let token = auth.as_ref().map(|a| a.token.clone());
+    let deadline = auth
+        .as_ref()
+        .map(|a| (Instant::now() + a.timeout, a.timeout));
     loop {
+        let late = async {
+            match deadline {
+                Some((t, _)) if !authed => tokio::time::sleep_until(t).await,
+                _ => std::future::pending().await,
+            }
+        };
         let line = tokio::select! {
             l = read_line_limited(&mut r, MAX_REQUEST) => l,
+            _ = late => {
+                let ms = deadline.map(|(_, d)| d.as_millis()).unwrap_or_default();
+                let msg = format!("unauthorized: no valid token within {ms} ms");
+                let _ = tokio::time::timeout(Duration::from_secs(1), send(&mut w, &api::error(msg))).await;
+                return;
+            }
             _ = shutdown.changed() => return,
         };
         let line = match line {

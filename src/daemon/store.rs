@@ -216,6 +216,19 @@ impl Store {
         job_toml: Option<&str>,
         from_line: u64,
     ) -> Result<JobRecord, StoreError> {
+        self.submit_with(name, source, job_toml, from_line, None)
+    }
+
+    /// Like [`Store::submit`], moving the files of `staged` (copies of the job's inputs, see
+    /// `daemon::inputs`) into the job directory; a staged `job.nc` is the G-code copy.
+    pub fn submit_with(
+        &mut self,
+        name: String,
+        source: JobSource,
+        job_toml: Option<&str>,
+        from_line: u64,
+        staged: Option<&Path>,
+    ) -> Result<JobRecord, StoreError> {
         let id = self.next_id;
         let jobs_dir = self.root.join("jobs");
         let tmp = jobs_dir.join(format!(".{id:06}.new"));
@@ -226,7 +239,17 @@ impl Store {
                 let p = tmp.join(JOB_TOML);
                 write_atomic(&p, |w| w.write_all(text.as_bytes())).map_err(io_err(&p))?;
             }
+            if let Some(dir) = staged {
+                for entry in std::fs::read_dir(dir).map_err(io_err(dir))? {
+                    let from = entry.map_err(io_err(dir))?.path();
+                    let to = tmp.join(from.file_name().unwrap_or_default());
+                    std::fs::rename(&from, &to).map_err(io_err(&to))?;
+                }
+            }
             let source = match source {
+                JobSource::Gcode { path } if tmp.join(JOB_NC).is_file() => {
+                    JobSource::Gcode { path }
+                }
                 JobSource::Gcode { path } => {
                     let dst = tmp.join(JOB_NC);
                     let bytes = std::fs::read(&path).map_err(io_err(&path))?;
