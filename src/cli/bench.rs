@@ -87,8 +87,8 @@ fn stream(args: StreamBenchArgs) -> anyhow::Result<()> {
     };
     let (_rows, summary) = run(&plan, &args.out, &mut std::io::stderr())
         .with_context(|| format!("bench stream into {}", args.out.display()))?;
-    print!("{summary}");
-    println!("files in {}", args.out.display());
+    out!("{summary}");
+    outln!("files in {}", args.out.display());
     Ok(())
 }
 
@@ -104,8 +104,8 @@ fn toolpath(args: ToolpathBenchArgs) -> anyhow::Result<()> {
     }
     let summary = run(&plan, &args.out, &mut std::io::stderr())
         .with_context(|| format!("bench toolpath into {}", args.out.display()))?;
-    print!("{summary}");
-    println!("files in {}", args.out.display());
+    out!("{summary}");
+    outln!("files in {}", args.out.display());
     Ok(())
 }
 
@@ -124,8 +124,8 @@ fn render(args: RenderBenchArgs) -> anyhow::Result<()> {
     let mut log = std::io::stderr();
     let (_report, summary) = crate::bench::render::run(&plan, &args.out, &mut log)
         .with_context(|| format!("bench render into {}", args.out.display()))?;
-    print!("{summary}");
-    println!("files in {}", args.out.display());
+    out!("{summary}");
+    outln!("files in {}", args.out.display());
     Ok(())
 }
 

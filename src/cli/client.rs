@@ -9,6 +9,7 @@ use serde_json::Value;
 
 use crate::daemon::api::{DaemonStatus, Event, Request};
 use crate::daemon::client::Client;
+use crate::daemon::fields::printable;
 use crate::daemon::job::Stage;
 use crate::daemon::journal::JobRecord;
 
@@ -145,7 +146,7 @@ pub fn run(cmd: ClientCommand) -> anyhow::Result<()> {
     let mut client = connect(&conn)?;
     let reply = client.request(&req)?;
     if conn.json {
-        println!("{reply}");
+        outln!("{reply}");
         return Ok(());
     }
     print_human(&req, &reply)
@@ -156,14 +157,15 @@ fn job_line(j: &JobRecord) -> String {
         Some(t) => format!("{}/{t} lines (executed {})", j.acked_line, j.executed_line),
         None => String::new(),
     };
+    // Names and reasons come from clients and from the mill: shown, never acted on.
     let mut s = format!(
         "job {:>4}  {:<11} {lines:<28} {}",
         j.id,
         j.stage.to_string(),
-        j.name
+        printable(&j.name)
     );
     if let Some(r) = &j.reason {
-        s.push_str(&format!("\n            {r}"));
+        s.push_str(&format!("\n            {}", printable(r)));
         if let Some(l) = j.error_line {
             s.push_str(&format!(" (line {l})"));
         }
@@ -176,40 +178,40 @@ fn print_human(req: &Request, reply: &Value) -> anyhow::Result<()> {
         Request::Status => {
             let st: DaemonStatus = serde_json::from_value(reply["status"].clone())?;
             match &st.queue_stopped {
-                Some(why) => println!("queue: STOPPED: {why}"),
-                None => println!("queue: running, {} queued", st.queued),
+                Some(why) => outln!("queue: STOPPED: {}", printable(why)),
+                None => outln!("queue: running, {} queued", st.queued),
             }
             let m = &st.mill;
-            print!("mill:  {}", m.state);
+            out!("mill:  {}", printable(&m.state));
             if let Some([x, y, z]) = m.mpos {
-                print!("  MPos {x:.3},{y:.3},{z:.3}");
+                out!("  MPos {x:.3},{y:.3},{z:.3}");
             }
             if let Some(f) = m.feed_override {
-                print!("  feed {f}%");
+                out!("  feed {f}%");
             }
-            println!();
+            outln!();
             if let Some(p) = &m.last_problem {
-                println!("       {p}");
+                outln!("       {}", printable(p));
             }
             if let Some(j) = &st.active {
-                println!("{}", job_line(j));
+                outln!("{}", job_line(j));
             }
         }
         Request::Jobs => {
             let jobs: Vec<JobRecord> = serde_json::from_value(reply["jobs"].clone())?;
             if jobs.is_empty() {
-                println!("no jobs");
+                outln!("no jobs");
             }
             for j in &jobs {
-                println!("{}", job_line(j));
+                outln!("{}", job_line(j));
             }
         }
         Request::Submit { .. } | Request::ResumeJob { .. } => {
             let j: JobRecord = serde_json::from_value(reply["job"].clone())?;
-            println!("queued job {} ({})", j.id, j.source.kind());
+            outln!("queued job {} ({})", j.id, j.source.kind());
         }
-        Request::Clear => println!("cleared: {}", reply["aborted"]),
-        _ => println!("ok"),
+        Request::Clear => outln!("cleared: {}", reply["aborted"]),
+        _ => outln!("ok"),
     }
     Ok(())
 }
@@ -253,7 +255,7 @@ fn outcome(j: &JobRecord) -> anyhow::Result<()> {
         "job {} {}: {}{line}",
         j.id,
         j.stage,
-        j.reason.as_deref().unwrap_or("no reason given")
+        printable(j.reason.as_deref().unwrap_or("no reason given"))
     )
 }
 
@@ -263,14 +265,15 @@ struct Lines {
 }
 
 impl Lines {
-    fn show(&mut self, j: &JobRecord) {
+    fn show(&mut self, j: &JobRecord) -> std::io::Result<()> {
         let total = j.total_lines.unwrap_or(0);
         let tenth = (j.acked_line * 10).checked_div(total).unwrap_or(0);
         let key = (j.id, j.stage, tenth);
         if self.last != Some(key) {
             self.last = Some(key);
-            println!("{}", job_line(j));
+            outln!("{}", job_line(j));
         }
+        Ok(())
     }
 }
 
@@ -307,13 +310,16 @@ fn watch(conn: &Conn) -> anyhow::Result<()> {
             match &ev {
                 Event::Mill { mill } if tty => bar.set_message(format!("mill {}", mill.state)),
                 Event::Mill { mill } if was_first && !conn.json => {
-                    println!(
+                    outln!(
                         "no job running (mill {}); waiting for the next one",
                         mill.state
                     )
                 }
                 Event::Lagged { missed } if !conn.json => {
-                    bar.suspend(|| println!("({missed} events missed)"))
+                    bar.suspend(|| -> std::io::Result<()> {
+                        outln!("({missed} events missed)");
+                        Ok(())
+                    })?
                 }
                 _ => {}
             }
@@ -325,12 +331,12 @@ fn watch(conn: &Conn) -> anyhow::Result<()> {
             bar.set_position(job.acked_line);
             bar.set_message(job.stage.to_string());
         } else if !conn.json {
-            lines.show(job);
+            lines.show(job)?;
         }
         if job.stage.is_terminal() {
             bar.finish_and_clear();
             if tty {
-                println!("{}", job_line(job));
+                outln!("{}", job_line(job));
             }
             return outcome(job);
         }

@@ -93,9 +93,9 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
             "demo stage done"
         );
     }
-    println!("isomill demo → {}", demo.out.display());
+    outln!("isomill demo → {}", demo.out.display());
     for line in &demo.summary {
-        println!("  {line}");
+        outln!("  {line}");
     }
     Ok(())
 }

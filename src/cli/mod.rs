@@ -1,4 +1,24 @@
 //! The command line: argument types and dispatch. `anyhow` lives here, at the edge.
+//!
+//! Output to stdout goes through [`out!`] and [`outln!`], which hand a failed write back as
+//! an error instead of panicking as `print!` does: a reader that goes away (`isomill jobs |
+//! head -1`) is normal, and `main` ends quietly on a broken pipe ([`is_broken_pipe`]).
+
+/// `print!` returning the write error with `?`.
+macro_rules! out {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        write!(std::io::stdout().lock(), $($arg)*)?
+    }};
+}
+
+/// `println!` returning the write error with `?`.
+macro_rules! outln {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        writeln!(std::io::stdout().lock(), $($arg)*)?
+    }};
+}
 
 pub mod bench;
 pub mod client;
@@ -45,6 +65,15 @@ pub enum Command {
     Serve(serve::ServeArgs),
     #[command(flatten)]
     Client(client::ClientCommand),
+}
+
+/// Whether `e` comes from writing into a closed pipe (the reader went away): not a failure
+/// of the command, and nothing to report.
+pub fn is_broken_pipe(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| {
+        c.downcast_ref::<std::io::Error>()
+            .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+    })
 }
 
 pub fn init_tracing(verbose: u8) {

@@ -92,7 +92,7 @@ pub fn run(args: PhantomArgs) -> anyhow::Result<()> {
         .with_context(|| format!("writing phantom {}", spec.kind))?;
     let [nx, ny, nz] = phantom.volume.dims();
     let [sx, sy, sz] = phantom.volume.spacing();
-    println!(
+    outln!(
         "phantom {}: {nx}×{ny}×{nz} voxels, spacing {sx}×{sy}×{sz} mm, iso {} HU, built in {built:.2} s, total {:.2} s → {}",
         spec.kind,
         phantom.iso,

@@ -399,24 +399,27 @@ pub fn run(args: ToolpathArgs) -> anyhow::Result<()> {
     let (prog, written) = plan_file(&args)?;
     let s = &prog.summary;
     if args.json {
-        println!("{}", serde_json::to_string_pretty(s)?);
+        outln!("{}", serde_json::to_string_pretty(s)?);
         return Ok(());
     }
     let p = &s.placement;
     for w in &written {
-        println!("wrote {}", w.display());
+        outln!("wrote {}", w.display());
     }
-    println!(
+    outln!(
         "placement: x0 {:.4} y0 {:.4} z0 {:.4} scale {}",
-        p.x0, p.y0, p.z0, p.scale
+        p.x0,
+        p.y0,
+        p.z0,
+        p.scale
     );
-    println!(
+    outln!(
         "{} lines, {} bytes, estimated run time {}",
         s.lines,
         s.bytes,
         hms(s.estimated_seconds)
     );
-    println!(
+    outln!(
         "bounds: X {:.3} … {:.3}, Y {:.3} … {:.3}, Z {:.3} … {:.3}",
         s.bounds.min[0],
         s.bounds.max[0],
@@ -425,7 +428,7 @@ pub fn run(args: ToolpathArgs) -> anyhow::Result<()> {
         s.bounds.min[2],
         s.bounds.max[2]
     );
-    println!(
+    outln!(
         "predicted scallop {:.4} mm (target {:.4} mm{}), tolerance {:.4} mm",
         s.predicted_scallop,
         s.budget.scallop_target,
@@ -438,7 +441,7 @@ pub fn run(args: ToolpathArgs) -> anyhow::Result<()> {
     );
     let b = &s.budget;
     if b.exact {
-        println!(
+        outln!(
             "budget: scallop {:.4} + simplification {:.4} + CL {:.4} + rounding {:.4} mm; \
              {} exact CL samples, largest move lift {:.4} mm{}",
             b.scallop_target,
@@ -454,10 +457,14 @@ pub fn run(args: ToolpathArgs) -> anyhow::Result<()> {
             }
         );
     } else {
-        println!(
+        outln!(
             "budget: scallop {:.4} + simplification {:.4} + rounding {:.4} mm; grid CL \
              (refine {}), extra material up to {:.4} mm",
-            b.scallop_target, b.simplify, b.quantum, b.refine, b.cl_cell_excess_bound
+            b.scallop_target,
+            b.simplify,
+            b.quantum,
+            b.refine,
+            b.cl_cell_excess_bound
         );
     }
     Ok(())
