@@ -64,7 +64,8 @@ pub fn stage(
                 max_voxels,
                 access: &access,
             };
-            let vol = crate::volume::io::load_opts(volume, &opts).map_err(|e| e.to_string())?;
+            let vol =
+                crate::volume::io::load_opts(volume, &opts).map_err(|e| format!("volume: {e}"))?;
             let options = WriteOptions {
                 sample: SampleType::Float32,
                 encoding: Encoding::Gzip,
@@ -74,7 +75,7 @@ pub fn stage(
                 .map_err(|e| e.to_string())?;
         }
         JobSource::Gcode { path } => {
-            let (mut file, _) = open_contained(path, allowed).map_err(|e| e.to_string())?;
+            let (mut file, _) = open_contained(path, allowed).map_err(|e| format!("gcode: {e}"))?;
             let dst = staged.dir.join(JOB_NC);
             write_atomic(&dst, |w| {
                 std::io::copy(&mut file, w)?;

@@ -97,8 +97,7 @@ pub fn open_contained(path: &Path, allowed: &[PathBuf]) -> Result<(File, PathBuf
         .custom_flags(rustix::fs::OFlags::NONBLOCK.bits() as i32)
         .open(path)
         .map_err(unreadable)?;
-    let real =
-        std::fs::read_link(format!("/proc/self/fd/{}", file.as_raw_fd())).map_err(unreadable)?;
+    let real = opened_path(&file, path).map_err(unreadable)?;
     if !allowed.iter().any(|dir| real.starts_with(dir)) {
         return Err(PathError::Outside {
             path: path.to_path_buf(),
@@ -111,6 +110,25 @@ pub fn open_contained(path: &Path, allowed: &[PathBuf]) -> Result<(File, PathBuf
         });
     }
     Ok((file, real))
+}
+
+/// The real path of the opened `file`: from `/proc/self/fd`, or without /proc the
+/// canonical path of `path`, accepted only if it is the same file (device and inode) as the
+/// one opened, so a swap after the open is still caught.
+fn opened_path(file: &File, path: &Path) -> std::io::Result<PathBuf> {
+    if let Ok(p) = std::fs::read_link(format!("/proc/self/fd/{}", file.as_raw_fd())) {
+        return Ok(p);
+    }
+    use std::os::unix::fs::MetadataExt;
+    let real = std::fs::canonicalize(path)?;
+    let (opened, named) = (file.metadata()?, std::fs::metadata(&real)?);
+    if (opened.dev(), opened.ino()) != (named.dev(), named.ino()) {
+        return Err(std::io::Error::other(format!(
+            "changed while being opened (now {})",
+            real.display()
+        )));
+    }
+    Ok(real)
 }
 
 /// File access for volume loaders that only opens files inside the allowed directories.

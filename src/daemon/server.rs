@@ -108,6 +108,22 @@ pub struct Auth {
     pub timeout: Duration,
 }
 
+/// File descriptors kept for everything but TCP clients (the Unix socket's clients, the
+/// mill link, journals, input files) when the TCP cap is fitted to the process's limit.
+const RESERVED_FDS: u64 = 64;
+
+/// The TCP cap actually applied: the configured one, lowered so that TCP clients alone can
+/// never use up the file descriptors the rest of the daemon needs.
+fn fitted_cap(configured: usize, nofile: Option<u64>) -> usize {
+    match nofile {
+        Some(limit) => {
+            let room = limit.saturating_sub(RESERVED_FDS).max(1);
+            configured.min(usize::try_from(room).unwrap_or(usize::MAX))
+        }
+        None => configured,
+    }
+}
+
 /// Pauses after failed accepts: doubling from the first to the last, reset by a success.
 const ACCEPT_BACKOFF_MIN: Duration = Duration::from_millis(10);
 const ACCEPT_BACKOFF_MAX: Duration = Duration::from_secs(1);
@@ -141,17 +157,28 @@ impl Listeners {
         let unix = bind_unix(&api.socket, api.socket_mode, api.socket_group.as_deref()).await?;
         let tcp = match &api.tcp {
             Some(t) => match TcpListener::bind(t.listen).await {
-                Ok(l) => Some((
-                    l,
-                    TcpPolicy {
-                        auth: Auth {
-                            token: Arc::new(t.token.clone()),
-                            timeout: t.auth_timeout,
+                Ok(l) => {
+                    let nofile = rustix::process::getrlimit(rustix::process::Resource::Nofile);
+                    let max = fitted_cap(t.max_connections, nofile.current);
+                    if max < t.max_connections {
+                        tracing::warn!(
+                            "api.tcp.max_connections {} lowered to {max}: the file descriptor limit is {} ({RESERVED_FDS} kept for the rest)",
+                            t.max_connections,
+                            nofile.current.unwrap_or_default()
+                        );
+                    }
+                    Some((
+                        l,
+                        TcpPolicy {
+                            auth: Auth {
+                                token: Arc::new(t.token.clone()),
+                                timeout: t.auth_timeout,
+                            },
+                            slots: Arc::new(Semaphore::new(max)),
+                            max,
                         },
-                        slots: Arc::new(Semaphore::new(t.max_connections)),
-                        max: t.max_connections,
-                    },
-                )),
+                    ))
+                }
                 Err(e) => {
                     remove_socket(&api.socket);
                     return Err(DaemonError::Setup(format!(
@@ -429,4 +456,17 @@ pub async fn run(
     }
     fwd.abort();
     served
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_tcp_cap_leaves_descriptors_for_the_rest() {
+        assert_eq!(fitted_cap(1000, Some(256)), 192);
+        assert_eq!(fitted_cap(64, Some(256)), 64);
+        assert_eq!(fitted_cap(64, Some(10)), 1);
+        assert_eq!(fitted_cap(64, None), 64);
+    }
 }

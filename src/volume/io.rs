@@ -59,7 +59,7 @@ pub enum VolumeIoError {
         series: Vec<super::dicom::SeriesSummary>,
     },
     /// The header declares more voxels than the load may build (refused before allocating).
-    #[error("{path}: field `{field}`: {dims:?} is {voxels} voxels ({}), over the cap of {max} voxels (raise max_voxels / --max-voxels if the machine has the memory)", super::limits::human_bytes(.voxels * 4))]
+    #[error("{path}: field `{field}`: {dims:?} is {voxels} voxels ({}), over the cap of {max} voxels (raise max_voxels / --max-voxels if the machine has the memory)", super::limits::human_bytes(.voxels.saturating_mul(4)))]
     TooLarge {
         path: PathBuf,
         field: String,

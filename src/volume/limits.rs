@@ -72,7 +72,11 @@ impl LoadOptions<'_> {
         field: &str,
         dims: [usize; 3],
     ) -> Result<usize, VolumeIoError> {
-        let voxels = (dims[0] as u128) * (dims[1] as u128) * (dims[2] as u128);
+        // Three usize factors can overflow even u128: saturate, the refusal is the same.
+        let voxels = (dims[0] as u128)
+            .checked_mul(dims[1] as u128)
+            .and_then(|v| v.checked_mul(dims[2] as u128))
+            .unwrap_or(u128::MAX);
         if voxels > u128::from(self.max_voxels) || usize::try_from(voxels).is_err() {
             return Err(VolumeIoError::TooLarge {
                 path: path.to_path_buf(),

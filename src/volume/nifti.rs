@@ -1,4 +1,4 @@
-//! NIfTI-1/2 volumes (`.nii`, `.nii.gz`) read with the `nifti` crate into f32.
+//! NIfTI-1 volumes (`.nii`, `.nii.gz`, single file) read with the `nifti` crate into f32.
 //!
 //! - Values: `scl_slope · stored + scl_inter`; a slope of 0 means no scaling (the standard's
 //!   rule), a non-finite slope or intercept is refused.

@@ -20,13 +20,22 @@ const TOOLS: &str =
     "[tools.ball3]\nshape = \"ball:3\"\nfeed_mm_min = 800\nplunge_mm_min = 200\nrpm = 12000\n";
 
 fn settings(root: &Path, extra: &str) -> config::Settings {
+    config::parse(
+        &config_text(root, "", extra),
+        Path::new("isomill.toml"),
+        root,
+    )
+    .unwrap()
+}
+
+/// The test config with `storage` lines added to `[storage]` and `extra` tables at the end.
+fn config_text(root: &Path, storage: &str, extra: &str) -> String {
     std::fs::create_dir_all(root.join("in")).unwrap();
     std::fs::create_dir_all(root.join("outside")).unwrap();
-    let text = format!(
+    format!(
         "[serial]\nport = \"/dev/null\"\n[machine]\ntravel_mm = [200, 200, 100]\nsafe_z_mm = 5\n\
-         {TOOLS}[storage]\ndata_dir = \"data\"\ninput_dirs = [\"in\"]\n[api]\nsocket = \"api.sock\"\n{extra}"
-    );
-    config::parse(&text, Path::new("isomill.toml"), root).unwrap()
+         {TOOLS}[storage]\ndata_dir = \"data\"\ninput_dirs = [\"in\"]\n{storage}[api]\nsocket = \"api.sock\"\n{extra}"
+    )
 }
 
 /// A link that records every command and accepts every stream without answering.
@@ -254,6 +263,58 @@ fn a_detached_data_file_outside_the_input_dirs_is_refused_at_submit() {
     );
     submit_job(&mut c, &job_toml("ok.nhdr"), &inside).unwrap();
     r.stop();
+}
+
+#[test]
+fn a_render_job_over_the_voxel_cap_is_refused_at_submit_naming_the_size() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path();
+    let text = config_text(root, "max_voxels = 1000\n", "");
+    let s = config::parse(&text, Path::new("isomill.toml"), root).unwrap();
+    assert_eq!(s.storage.max_voxels, 1000);
+    let r = ServedDaemon::start(s, || Arc::new(NoMill::new("test: no mill")));
+    let mut c = r.client();
+    let vol = sphere_volume();
+    isomill::volume::io::save(&root.join("in/sphere.nrrd"), &vol).unwrap();
+    let e = submit_job(&mut c, &job_toml("sphere.nrrd"), &root.join("in")).unwrap_err();
+    let [x, y, z] = vol.dims();
+    assert!(
+        e.contains("sphere.nrrd") && e.contains("cap of 1000 voxels"),
+        "{e}"
+    );
+    assert!(e.contains(&format!("{} voxels", x * y * z)), "{e}");
+    assert_eq!(
+        c.request(&Request::Jobs).unwrap()["jobs"],
+        serde_json::json!([])
+    );
+    // Nothing staged is left behind.
+    let left: Vec<_> = std::fs::read_dir(root.join("data/jobs"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
+    r.stop();
+}
+
+#[test]
+fn the_new_settings_are_range_checked_naming_the_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path();
+    let tcp =
+        |extra: &str| format!("[api.tcp]\nlisten = \"127.0.0.1:0\"\ntoken = \"{TOKEN}\"\n{extra}");
+    for (storage, extra, field) in [
+        ("max_voxels = 0\n", String::new(), "storage.max_voxels"),
+        ("", tcp("max_connections = 0\n"), "api.tcp.max_connections"),
+        ("", tcp("auth_timeout_ms = 1\n"), "api.tcp.auth_timeout_ms"),
+    ] {
+        let text = config_text(root, storage, &extra);
+        let e = config::parse(&text, Path::new("isomill.toml"), root).unwrap_err();
+        assert_eq!(e.field(), Some(field), "{e}");
+    }
+    let s = settings(root, &tcp(""));
+    let t = s.api.tcp.unwrap();
+    assert_eq!((t.auth_timeout.as_millis(), t.max_connections), (5000, 64));
+    assert!(s.storage.max_voxels >= 1);
 }
 
 /// Stops the queue with a G-code job that fails (no mill), so later jobs wait.

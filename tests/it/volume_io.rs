@@ -326,6 +326,8 @@ enum Want {
     Data,
     Invalid,
     Io,
+    /// Over the voxel cap, refused before reading: the field holding the sizes.
+    TooLarge(&'static str),
 }
 
 fn check_error(path: &Path, err: VolumeIoError, want: &Want) {
@@ -337,6 +339,10 @@ fn check_error(path: &Path, err: VolumeIoError, want: &Want) {
             assert!(shown.contains(f), "{shown}");
         }
         (VolumeIoError::Header { line, .. }, Want::Header(l)) => assert_eq!(line, l, "{shown}"),
+        (VolumeIoError::TooLarge { field, .. }, Want::TooLarge(f)) => {
+            assert_eq!(field, f, "{shown}");
+            assert!(shown.contains("1000000000000000 voxels"), "{shown}");
+        }
         (VolumeIoError::Data { .. }, Want::Data)
         | (VolumeIoError::Invalid { .. }, Want::Invalid)
         | (VolumeIoError::Io { .. }, Want::Io) => {}
@@ -512,7 +518,7 @@ fn bad_nrrd_files_name_the_field() {
             "huge",
             NRRD_OK.replace("2 2 1", "100000 100000 100000"),
             four.clone(),
-            Want::Data,
+            Want::TooLarge("sizes"),
         ),
         (
             "overflow",
@@ -526,7 +532,7 @@ fn bad_nrrd_files_name_the_field() {
                 .replace("2 2 1", "100000 100000 100000")
                 .replace("raw", "gzip"),
             gzip(&four),
-            Want::Data,
+            Want::TooLarge("sizes"),
         ),
         (
             "gzip excess",
@@ -742,7 +748,7 @@ fn bad_metaimage_files_name_the_field() {
             "huge",
             format!("{}{local}", MHA_OK.replace("2 2 1", "100000 100000 100000")),
             four.clone(),
-            Want::Data,
+            Want::TooLarge("DimSize"),
         ),
         (
             "huge zlib",
@@ -751,7 +757,7 @@ fn bad_metaimage_files_name_the_field() {
                 MHA_OK.replace("2 2 1", "100000 100000 100000")
             ),
             zlib(&four),
-            Want::Data,
+            Want::TooLarge("DimSize"),
         ),
         (
             "zlib excess",
