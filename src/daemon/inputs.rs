@@ -41,13 +41,14 @@ impl Drop for Staged {
     }
 }
 
-/// Copies what `source` will read into a new staging folder under `jobs_dir`.
+/// Copies what `source` will read into a new staging folder under `jobs_dir`; returns the
+/// source as the job will run it (a render job marked as reading its copy) and the folder.
 pub fn stage(
-    source: &JobSource,
+    source: JobSource,
     jobs_dir: &Path,
     allowed: &[PathBuf],
     max_voxels: u64,
-) -> Result<Staged, String> {
+) -> Result<(JobSource, Staged), String> {
     static SEQ: AtomicU64 = AtomicU64::new(0);
     let dir = jobs_dir.join(format!(
         ".stage-{}-{}",
@@ -56,7 +57,7 @@ pub fn stage(
     ));
     std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
     let staged = Staged { dir };
-    match source {
+    match &source {
         JobSource::Render { volume, .. } => {
             let access = Contained { allowed };
             let opts = LoadOptions {
@@ -84,5 +85,23 @@ pub fn stage(
             .map_err(|e| format!("{}: {e}", dst.display()))?;
         }
     }
-    Ok(staged)
+    let source = match source {
+        JobSource::Render {
+            volume,
+            tool,
+            render,
+            placement,
+            toolpath,
+            ..
+        } => JobSource::Render {
+            volume,
+            copied: true,
+            tool,
+            render,
+            placement,
+            toolpath,
+        },
+        other => other,
+    };
+    Ok((source, staged))
 }

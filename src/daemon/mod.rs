@@ -222,33 +222,11 @@ impl Daemon {
         .map_err(|e| e.to_string())?;
         let (name, source, text) = checked?;
         let settings = self.settings.clone();
+        // The inputs are copied before the job exists, so a queued job reads only its copy.
         let (source, staged) = tokio::task::spawn_blocking(move || {
             let st = &settings.storage;
-            let staged = inputs::stage(
-                &source,
-                &st.data_dir.join("jobs"),
-                &st.input_dirs,
-                st.max_voxels,
-            )?;
-            let source = match source {
-                JobSource::Render {
-                    volume,
-                    tool,
-                    render,
-                    placement,
-                    toolpath,
-                    ..
-                } => JobSource::Render {
-                    volume,
-                    copied: true,
-                    tool,
-                    render,
-                    placement,
-                    toolpath,
-                },
-                other => other,
-            };
-            Ok::<_, String>((source, staged))
+            let jobs = st.data_dir.join("jobs");
+            inputs::stage(source, &jobs, &st.input_dirs, st.max_voxels)
         })
         .await
         .map_err(|e| e.to_string())??;

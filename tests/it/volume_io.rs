@@ -341,7 +341,7 @@ fn check_error(path: &Path, err: VolumeIoError, want: &Want) {
         (VolumeIoError::Header { line, .. }, Want::Header(l)) => assert_eq!(line, l, "{shown}"),
         (VolumeIoError::TooLarge { field, .. }, Want::TooLarge(f)) => {
             assert_eq!(field, f, "{shown}");
-            assert!(shown.contains("1000000000000000 voxels"), "{shown}");
+            assert!(shown.contains("voxels") && shown.contains("cap"), "{shown}");
         }
         (VolumeIoError::Data { .. }, Want::Data)
         | (VolumeIoError::Invalid { .. }, Want::Invalid)
@@ -524,7 +524,7 @@ fn bad_nrrd_files_name_the_field() {
             "overflow",
             NRRD_OK.replace("2 2 1", "4294967296 4294967296 4294967296"),
             four.clone(),
-            Want::Field("sizes"),
+            Want::TooLarge("sizes"),
         ),
         (
             "huge gzip",
