@@ -12,7 +12,8 @@
 //! - [`realtime`]: the single-byte realtime commands.
 //! - [`program`] + [`streamer`]: a program stripped for sending, and a sans-IO
 //!   character-counting sender.
-//! - [`codes`]: the error and alarm tables.
+//! - [`codes`]: the error and alarm tables; [`options`]: the `$I` build options and the
+//!   lines each decides.
 //! - [`motion`]: GRBL's planner arithmetic (junction speeds, replanning, look-ahead run
 //!   time), shared by the simulated mill and the host's run-time estimate.
 //!
@@ -33,6 +34,7 @@ pub mod modal;
 pub mod modal_report;
 pub mod motion;
 pub mod numfmt;
+pub mod options;
 pub mod preparse;
 pub mod program;
 pub mod realtime;
@@ -45,6 +47,7 @@ pub use block::{parse_block, parse_jog, parse_preparsed, Block, CoolantCommand, 
 pub use codes::{AlarmCode, Feedback, GrblError};
 pub use framing::MessageParser;
 pub use message::{Message, ParamKind, ParseError, BANNER};
+pub use options::{BuildOption, BuildOptions, Gate, Refusal, OPTIONS};
 pub use modal::{
     Coolant, Distance, FeedMode, ModalState, MotionMode, Plane, ProgramFlow, Spindle,
     ToolLengthMode, Units,

@@ -6,7 +6,7 @@
 
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
-use tokio::sync::{mpsc, watch};
+use tokio::sync::{mpsc, oneshot, watch};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MillStatus {
@@ -34,6 +34,57 @@ impl MillStatus {
     /// Whether the mill may be moving (so a shutdown must hold it first).
     pub fn may_move(&self) -> bool {
         self.connected && !matches!(self.state.as_str(), "Idle" | "Alarm")
+    }
+}
+
+/// What the mill reports about itself before a job (`$I`, `$$`, `$#`, `$G`, `?`): where its
+/// work coordinates are, what its build accepts, whether it guards its own travel. Positions
+/// in machine millimetres.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MillSetup {
+    /// G54…G59 (`$#`).
+    pub wcs: [[f64; 3]; 6],
+    pub g28: [f64; 3],
+    pub g30: [f64; 3],
+    /// The G92 offset in force.
+    pub g92: [f64; 3],
+    /// Tool length offset along Z.
+    pub tlo: f64,
+    /// The parser state words of `$G`, e.g. `G0 G54 G17 G21 G90 G94 M5 M9 T0 F0 S0`.
+    pub gc: Vec<String>,
+    /// The option codes of `[OPT:…]`, e.g. `V`.
+    pub options: String,
+    /// `$20`, `$130…$132`, `$100…$102` and `$12` as the mill reported them.
+    pub soft_limits: Option<bool>,
+    pub travel: [Option<f64>; 3],
+    pub steps_per_mm: [Option<f64>; 3],
+    pub arc_tolerance: Option<f64>,
+    /// Machine position and work offset (`WCO:`) from a status report read with the rest.
+    pub mpos: [f64; 3],
+    pub wco: [f64; 3],
+}
+
+impl MillSetup {
+    /// A mill at GRBL's power-on defaults at machine zero: no offsets, soft limits on.
+    pub fn zero() -> MillSetup {
+        MillSetup {
+            wcs: [[0.0; 3]; 6],
+            g28: [0.0; 3],
+            g30: [0.0; 3],
+            g92: [0.0; 3],
+            tlo: 0.0,
+            gc: "G0 G54 G17 G21 G90 G94 M5 M9 T0 F0 S0"
+                .split(' ')
+                .map(str::to_string)
+                .collect(),
+            options: "V".into(),
+            soft_limits: Some(true),
+            travel: [None; 3],
+            steps_per_mm: [None; 3],
+            arc_tolerance: None,
+            mpos: [0.0; 3],
+            wco: [0.0; 3],
+        }
     }
 }
 
@@ -107,6 +158,14 @@ pub trait MillLink: Send + Sync + 'static {
         program: Program,
         events: mpsc::Sender<StreamEvent>,
     ) -> Result<(), LinkError>;
+
+    /// Reads the mill's offsets, build options and settings ([`MillSetup`]) for the job about
+    /// to stream. A link that cannot report them refuses, so no job runs on a guess.
+    fn read_setup(&self) -> Result<oneshot::Receiver<Result<MillSetup, LinkError>>, LinkError> {
+        Err(LinkError::Refused(
+            "this mill link cannot read the mill's offsets".into(),
+        ))
+    }
 }
 
 /// No mill: every command is refused with the reason the link is down.

@@ -15,13 +15,16 @@ use isomill_protocol::{
     AlarmCode, GrblError, MachineState, Message, MessageParser, Position, Realtime, StatusReport,
 };
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
-use tokio::sync::{mpsc, watch};
+use tokio::sync::{mpsc, oneshot, watch};
 use tokio::time::Instant;
 
+mod setup;
 mod stream;
 
 use super::config::{MachineSettings, SerialSettings, Timing};
-use super::link::{LinkError, MillCommand, MillLink, MillStatus, Program, StreamEvent};
+use super::link::{
+    LinkError, MillCommand, MillLink, MillSetup, MillStatus, Program, StreamEvent,
+};
 
 /// GRBL 1.1h's planner on an Uno, until `[OPT:]` says otherwise.
 const DEFAULT_PLANNER_BLOCKS: u16 = 15;
@@ -38,6 +41,8 @@ enum Ctl {
         program: Program,
         events: mpsc::Sender<StreamEvent>,
     },
+    /// Read the mill's offsets and settings before a job.
+    Setup(oneshot::Sender<Result<MillSetup, LinkError>>),
 }
 
 pub struct SerialLink {
@@ -111,6 +116,18 @@ impl MillLink for SerialLink {
         self.ctl
             .send(Ctl::Stream { program, events })
             .map_err(|_| LinkError::NotConnected(Some("link task ended".into())))
+    }
+
+    fn read_setup(&self) -> Result<oneshot::Receiver<Result<MillSetup, LinkError>>, LinkError> {
+        let st = self.status.borrow().clone();
+        if !st.connected {
+            return Err(LinkError::NotConnected(st.last_problem));
+        }
+        let (tx, rx) = oneshot::channel();
+        self.ctl
+            .send(Ctl::Setup(tx))
+            .map_err(|_| LinkError::NotConnected(Some("link task ended".into())))?;
+        Ok(rx)
     }
 }
 
@@ -220,7 +237,9 @@ impl Task {
     }
 
     fn refuse(&self, c: Ctl, problem: &str) {
-        if let Ctl::Stream { events, .. } = c {
+        if let Ctl::Setup(reply) = c {
+            let _ = reply.send(Err(LinkError::NotConnected(Some(problem.into()))));
+        } else if let Ctl::Stream { events, .. } = c {
             self.streaming.store(false, Ordering::SeqCst);
             let _ = events.try_send(StreamEvent::Failed {
                 line: None,
@@ -468,6 +487,11 @@ impl Task {
                     if let Err(e) = write(w, &bytes).await {
                         return Some(e);
                     }
+                }
+                Ok(Got::Ctl(Some(Ctl::Setup(reply)))) => {
+                    let got = self.read_setup(r, w).await;
+                    outstanding = false;
+                    let _ = reply.send(got.map_err(LinkError::Refused));
                 }
                 Ok(Got::Ctl(Some(Ctl::Stream { program, events }))) => {
                     let end = self.stream(r, w, rx, program, &events).await;

@@ -181,6 +181,7 @@ impl Task {
                         }
                     }
                     Some(Ctl::Command(MillCommand::Unlock)) => {}
+                    Some(Ctl::Setup(reply)) => { let _ = reply.send(Err(crate::daemon::link::LinkError::Busy("a program is streaming".into()))); }
                     Some(Ctl::Stream { events: other, .. }) => {
                         let _ = other.try_send(fail(None, "a program is already streaming".into()));
                     }
