@@ -47,11 +47,11 @@ pub use block::{parse_block, parse_jog, parse_preparsed, Block, CoolantCommand, 
 pub use codes::{AlarmCode, Feedback, GrblError};
 pub use framing::MessageParser;
 pub use message::{Message, ParamKind, ParseError, BANNER};
-pub use options::{BuildOption, BuildOptions, Gate, Refusal, OPTIONS};
 pub use modal::{
     Coolant, Distance, FeedMode, ModalState, MotionMode, Plane, ProgramFlow, Spindle,
     ToolLengthMode, Units,
 };
+pub use options::{BuildOption, BuildOptions, Gate, Refusal, OPTIONS};
 pub use preparse::{preparse, LineAssembler, Preparsed, MAX_LINE_CHARS};
 pub use program::{LoadError, PreparedLine, Program, SendKind};
 pub use realtime::{classify_rx_byte, Realtime, RxByte};

@@ -226,7 +226,10 @@ mod tests {
         assert_eq!(default.refusal(&m3), None);
         assert_eq!(BuildOptions::new("VM").refusal(&m7), None);
         let d = BuildOptions::new("VD");
-        assert_eq!(d.refusal(&m4).map(|r| (r.word, r.missing)), Some(("M4", false)));
+        assert_eq!(
+            d.refusal(&m4).map(|r| (r.word, r.missing)),
+            Some(("M4", false))
+        );
         assert_eq!(d.refusal(&m3), None);
     }
 }

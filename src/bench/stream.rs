@@ -343,6 +343,7 @@ fn via_daemon(port: &Path, text: &str, plan: &StreamPlan) -> Result<f64, String>
             MachineSettings {
                 travel_mm: [200.0; 3],
                 safe_z_mm: 1.0,
+                require_soft_limits: false,
             },
             timing,
         ));
@@ -372,6 +373,7 @@ fn via_daemon(port: &Path, text: &str, plan: &StreamPlan) -> Result<f64, String>
                 lines,
                 total: text.lines().count() as u64,
                 done_before: 0,
+                watch: None,
             },
             tx,
         )

@@ -61,10 +61,12 @@ fn settings(
     let [tx, ty, tz] = machine.travel_mm;
     let text = format!(
         "[serial]\nport = {}\n[machine]\ntravel_mm = [{tx}, {ty}, {tz}]\nsafe_z_mm = {}\n\
+         require_soft_limits = {}\n\
          [storage]\ndata_dir = {}\ninput_dirs = [{}]\n[api]\nsocket = {}\n\
          [timing]\nstatus_poll_ms = 50\ndead_after_polls = 40\n",
         toml_str(port)?,
         machine.safe_z_mm,
+        machine.require_soft_limits,
         toml_str(data_dir)?,
         toml_str(input_dir)?,
         toml_str(socket)?,
@@ -248,6 +250,7 @@ mod tests {
         let m = MachineSettings {
             travel_mm: [200.0, 200.0, 100.0],
             safe_z_mm: 5.0,
+            require_soft_limits: false,
         };
         let odd = Path::new("/tmp/a \"quoted\" dir");
         let s = settings(

@@ -41,6 +41,8 @@ pub const CELL_MM: f64 = 0.05;
 pub const MACHINE: MachineSettings = MachineSettings {
     travel_mm: [200.0, 200.0, 200.0],
     safe_z_mm: 5.0,
+    // The simulated mill runs without homing, and GRBL allows soft limits only with it.
+    require_soft_limits: false,
 };
 
 /// What the toolpath stage hands on.

@@ -20,9 +20,7 @@
 //! with work = machine) and is checked as such.
 
 use isomill_protocol::block::AxisCommand;
-use isomill_protocol::{
-    parse_block, Distance, ModalState, MotionMode, NonModal, Plane,
-};
+use isomill_protocol::{parse_block, Distance, ModalState, MotionMode, NonModal, Plane};
 use thiserror::Error;
 
 use super::link::MillSetup;
@@ -237,13 +235,16 @@ pub fn check_from(
                     corners.iter().map(|c| c[a]).fold(f64::INFINITY, f64::min)
                 });
                 let hi = std::array::from_fn(|a| {
-                    corners.iter().map(|c| c[a]).fold(f64::NEG_INFINITY, f64::max)
+                    corners
+                        .iter()
+                        .map(|c| c[a])
+                        .fold(f64::NEG_INFINITY, f64::max)
                 });
                 step.arc = Some((lo, hi));
                 points.extend(corners);
             }
-            let outside = |a: usize, v: f64, limit: &'static str, bound: f64| {
-                BoundsError::Outside {
+            let outside =
+                |a: usize, v: f64, limit: &'static str, bound: f64| BoundsError::Outside {
                     file: file.into(),
                     line: *n,
                     axis: AXES[a],
@@ -251,8 +252,7 @@ pub fn check_from(
                     offset: if g53 { 0.0 } else { offset[a] },
                     limit,
                     bound,
-                }
-            };
+                };
             for p in &points {
                 for (a, &v) in p.iter().enumerate() {
                     if !known[a] {
@@ -418,7 +418,10 @@ mod tests {
         let (line, axis, value, by) = outside(check_from(&text, "a.nc", &env, None, &g54));
         assert_eq!((line, axis), (3, 'X'));
         // GRBL's words are f32.
-        assert!((value + 226.2).abs() < 1e-5 && (by + 26.2).abs() < 1e-5, "{value} {by}");
+        assert!(
+            (value + 226.2).abs() < 1e-5 && (by + 26.2).abs() < 1e-5,
+            "{value} {by}"
+        );
         let e = check_from(&text, "a.nc", &env, None, &g54)
             .unwrap_err()
             .to_string();
@@ -454,7 +457,17 @@ mod tests {
         let mut shifted = at([0.0; 3]);
         shifted.wcs[0] = [-10.0, 0.0, 0.0];
         let e = check_from(&text, "a.nc", &env, Some(&stock), &shifted).unwrap_err();
-        assert!(matches!(e, BoundsError::Outside { line: 3, limit: "stock", .. }), "{e}");
+        assert!(
+            matches!(
+                e,
+                BoundsError::Outside {
+                    line: 3,
+                    limit: "stock",
+                    ..
+                }
+            ),
+            "{e}"
+        );
     }
 
     #[test]
@@ -472,13 +485,25 @@ mod tests {
         }
         // Back and forth within the travel is fine, and so is 220 mm after an absolute move
         // that makes the position known, as long as it stays inside.
-        check(&lines("G91\nG1 X-150 F500\nG1 X100\nG1 X-150\n"), "a.nc", &env, None).unwrap();
+        check(
+            &lines("G91\nG1 X-150 F500\nG1 X100\nG1 X-150\n"),
+            "a.nc",
+            &env,
+            None,
+        )
+        .unwrap();
         // From the machine position the trace knows every axis at once.
         let (line, axis, value, _) = outside(check_from(&g91, "a.nc", &env, None, &at([0.0; 3])));
         assert_eq!((line, axis), (3, 'X'));
         assert!((value + 220.0).abs() < 1e-5, "{value}");
-        let c = check_from(&lines("G91\nG1 X-10 F500\n"), "a.nc", &env, None, &at([-5.0, -6.0, -7.0]))
-            .unwrap();
+        let c = check_from(
+            &lines("G91\nG1 X-10 F500\n"),
+            "a.nc",
+            &env,
+            None,
+            &at([-5.0, -6.0, -7.0]),
+        )
+        .unwrap();
         near(c.trace[1], [-15.0, -6.0, -7.0]);
     }
 }

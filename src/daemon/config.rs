@@ -12,6 +12,7 @@
 //! [machine]
 //! travel_mm = [300, 200, 80]   # $130, $131, $132 (checked against the mill's $$)
 //! safe_z_mm = 5
+//! require_soft_limits = true   # default: jobs run only with the mill's $20=1
 //!
 //! [tools.ball3]
 //! shape = "ball:3"             # flat:D, ball:D, bull:D,r (mm)
@@ -113,6 +114,10 @@ pub struct MachineSettings {
     pub travel_mm: [f64; 3],
     /// Height above the stock top used for rapids, mm.
     pub safe_z_mm: f64,
+    /// Jobs run only on a mill that reports soft limits on (`$20=1`): GRBL then refuses a
+    /// target beyond its travel before moving, the last guard against a line damaged on the
+    /// wire.
+    pub require_soft_limits: bool,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -194,6 +199,12 @@ fn default_baud() -> i64 {
 struct RawMachine {
     travel_mm: Vec<f64>,
     safe_z_mm: f64,
+    #[serde(default = "default_true")]
+    require_soft_limits: bool,
+}
+
+fn default_true() -> bool {
+    true
 }
 
 #[derive(Debug, Deserialize)]
@@ -492,6 +503,7 @@ fn validate(raw: RawConfig, file: &Path, base: &Path) -> Result<Settings, Config
         machine: MachineSettings {
             travel_mm: travel,
             safe_z_mm: safe_z,
+            require_soft_limits: raw.machine.require_soft_limits,
         },
         tools,
         storage: StorageSettings {

@@ -14,6 +14,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use super::job::{JobSource, Stage};
+use super::link::MillSetup;
 use crate::fsutil::write_atomic;
 
 pub const JOURNAL_FILE: &str = "journal.jsonl";
@@ -58,6 +59,10 @@ pub struct JobRecord {
     pub from_line: u64,
     pub submitted_ms: u64,
     pub updated_ms: u64,
+    /// The mill's offsets, options and position as read before the job streamed, the ones
+    /// its program was checked against (absent in journals written before they were kept).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mill: Option<MillSetup>,
 }
 
 impl JobRecord {
@@ -76,6 +81,7 @@ impl JobRecord {
             from_line,
             submitted_ms: now,
             updated_ms: now,
+            mill: None,
         }
     }
 }
@@ -98,6 +104,10 @@ pub enum Entry {
     },
     Total {
         lines: u64,
+    },
+    /// What the mill reported before the program was checked against it.
+    Mill {
+        setup: MillSetup,
     },
     Progress {
         acked: u64,
@@ -137,6 +147,7 @@ pub fn apply(rec: &mut JobRecord, entry: &Entry) -> Result<(), JournalError> {
             rec.updated_ms = *at_ms;
         }
         Entry::Total { lines } => rec.total_lines = Some(*lines),
+        Entry::Mill { setup } => rec.mill = Some(setup.clone()),
         Entry::Progress {
             acked,
             executed,
@@ -376,6 +387,29 @@ mod tests {
         assert!(warnings.is_empty());
         assert_eq!(back.record(), j.record());
         assert_eq!(back.record().acked_line, COMPACT_AFTER as u64 + 10);
+    }
+
+    #[test]
+    fn the_mill_setup_is_kept_and_old_journals_load() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut j = Journal::create(dir.path(), gcode_job(1)).unwrap();
+        let mut setup = MillSetup::zero();
+        setup.wcs[0] = [-180.0, 0.0, 0.0];
+        j.append(Entry::Mill {
+            setup: setup.clone(),
+        })
+        .unwrap();
+        let (back, _) = Journal::open(dir.path()).unwrap();
+        assert_eq!(back.record().mill.as_ref(), Some(&setup));
+        j.compact().unwrap();
+        let (back, _) = Journal::open(dir.path()).unwrap();
+        assert_eq!(back.record().mill.as_ref(), Some(&setup));
+        // A snapshot written before the field existed.
+        let old = r#"{"ev":"snapshot","job":{"id":3,"name":"t","source":{"kind":"gcode","path":"/x.nc"},"stage":"queued","reason":null,"error_line":null,"total_lines":null,"acked_line":0,"executed_line":0,"from_line":0,"submitted_ms":1,"updated_ms":1}}"#;
+        let old_dir = tempfile::tempdir().unwrap();
+        std::fs::write(old_dir.path().join(JOURNAL_FILE), format!("{old}\n")).unwrap();
+        let (back, _) = Journal::open(old_dir.path()).unwrap();
+        assert_eq!((back.record().id, back.record().mill.as_ref()), (3, None));
     }
 
     #[test]

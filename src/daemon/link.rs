@@ -114,6 +114,9 @@ pub struct Program {
     /// job): progress starts there, not at the first line's number less one, since a
     /// resume's lead-in lines carry the resume point's number.
     pub done_before: u64,
+    /// What the stream's status reports must agree with ([`super::watch`]); `None` streams
+    /// unwatched (the program was not checked against a mill's setup).
+    pub watch: Option<std::sync::Arc<super::watch::Geometry>>,
 }
 
 /// What a stream reports back to the runner.

@@ -22,6 +22,7 @@ pub mod serial;
 pub mod server;
 pub mod store;
 pub mod tool;
+pub mod watch;
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};

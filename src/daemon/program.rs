@@ -4,12 +4,13 @@
 //! system commands that would change settings or home mid-job) and GRBL's own syntax check of
 //! each block, so that a typo fails the job before any motion rather than halfway. Checks
 //! that need the modal state (error:22 and the like) are left to the mill, whose errors stop
-//! the job at that line.
+//! the job at that line. [`check_options`] holds the program against the build options the
+//! connected mill reports (`$I`), from the protocol crate's option table.
 
 use thiserror::Error;
 
 use isomill_protocol::program::strip_line;
-use isomill_protocol::{parse_block, MAX_LINE_CHARS};
+use isomill_protocol::{parse_block, BuildOptions, MAX_LINE_CHARS};
 
 use super::link::Program;
 
@@ -60,6 +61,7 @@ pub fn prepare(text: &str, file: &str, from_line: u64) -> Result<Program, Progra
         lines,
         total: all.total,
         done_before: from_line,
+        watch: None,
     })
 }
 
@@ -120,7 +122,28 @@ pub fn code_lines(text: &str, file: &str) -> Result<Program, ProgramError> {
         lines,
         total,
         done_before: 0,
+        watch: None,
     })
+}
+
+/// Refuses the first line the mill's build would refuse or run differently (M7 without the
+/// `M` option, and the like).
+pub fn check_options(
+    lines: &[(u64, String)],
+    file: &str,
+    options: &BuildOptions,
+) -> Result<(), ProgramError> {
+    for (n, code) in lines {
+        let Ok(b) = parse_block(code) else { continue };
+        if let Some(r) = options.refusal(&b) {
+            return Err(ProgramError::Line {
+                file: file.into(),
+                line: *n,
+                message: format!("{r} (`[OPT:{}]`)", options.codes()),
+            });
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -146,6 +169,16 @@ mod tests {
         );
         let p = prepare("G21\nG0 Z5\nG1 X1 F100\n", "a.nc", 2).unwrap();
         assert_eq!(p.lines, vec![(3, "G1 X1 F100".to_string())]);
+    }
+
+    #[test]
+    fn build_options() {
+        let p = prepare("G21\nS1000 M3\nM7\nG0 Z5\n", "a.nc", 0).unwrap();
+        let e = check_options(&p.lines, "a.nc", &BuildOptions::new("V")).unwrap_err();
+        let text = e.to_string();
+        assert!(matches!(e, ProgramError::Line { line: 3, .. }), "{text}");
+        assert!(text.contains("M7") && text.contains("`M`"), "{text}");
+        check_options(&p.lines, "a.nc", &BuildOptions::new("VM")).unwrap();
     }
 
     #[test]

@@ -108,6 +108,7 @@ pub fn resumed(
         lines,
         total: all.total,
         done_before: from_line,
+        watch: None,
     })
 }
 

@@ -1,7 +1,13 @@
 //! Runs the queue: one job at a time, each through its stages, every step journalled.
 //!
-//! CPU work (loading, rendering, shading, planning) runs on blocking threads; the runtime
-//! only waits for it. A failure at any stage fails the job and stops the queue.
+//! CPU work (loading, rendering, shading, planning, checking) runs on blocking threads; the
+//! runtime only waits for it. A failure at any stage fails the job and stops the queue.
+//!
+//! The checking stage reads the mill's setup (offsets, build options, soft limits, machine
+//! position; journalled with the job), then checks the program against it: the build options
+//! (`program::check_options`) and every move in machine coordinates from the current
+//! machine position (`bounds::check_from`). The stream is watched against the same geometry
+//! (`watch`).
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -11,10 +17,12 @@ use tokio::sync::{mpsc, watch};
 
 use super::job::{JobSource, RenderSpec, Stage};
 use super::journal::JobRecord;
+use super::link::MillSetup;
 use super::link::{MillCommand, StreamEvent};
-use super::program::code_lines;
+use super::program::{check_options, code_lines};
 use super::resume::{resumed, LeadIn};
 use super::store::{DEPTH_EXR, JOB_NC, SHADED_PNG};
+use super::watch::Geometry;
 use super::{bounds, planning, Daemon};
 use crate::depthmap::DepthMap;
 use crate::render::RenderStats;
@@ -128,7 +136,6 @@ async fn stages(d: &Arc<Daemon>, id: u64) -> Result<(), Stop> {
         .with_store(move |s| Ok(s.job_dir(id)))
         .await
         .map_err(|e| Stop::failed(e.to_string()))?;
-    let env = envelope(&d.settings.machine);
     let mut stock = None;
     if let JobSource::Render {
         volume,
@@ -167,6 +174,12 @@ async fn stages(d: &Arc<Daemon>, id: u64) -> Result<(), Stop> {
         }
     }
     stage(d, id, Stage::Checking).await?;
+    let setup = mill_setup(d).await?;
+    let journalled = setup.clone();
+    d.with_store(move |s| s.mill_setup(id, journalled))
+        .await
+        .map_err(|e| Stop::failed(format!("journal: {e}")))?;
+    let env = checked_envelope(&d.settings.machine, &setup)?;
     let nc = dir.join(JOB_NC);
     let from = rec.from_line;
     let lead = LeadIn {
@@ -181,10 +194,20 @@ async fn stages(d: &Arc<Daemon>, id: u64) -> Result<(), Stop> {
     };
     let program = blocking(move || {
         let text = std::fs::read_to_string(&nc).map_err(|e| format!("{}: {e}", nc.display()))?;
-        let all = code_lines(&text, JOB_NC).map_err(|e| e.to_string())?;
-        let trace =
-            bounds::check(&all.lines, JOB_NC, &env, stock.as_ref()).map_err(|e| e.to_string())?;
+        let mut all = code_lines(&text, JOB_NC).map_err(|e| e.to_string())?;
+        let options = isomill_protocol::BuildOptions::new(&setup.options);
+        check_options(&all.lines, JOB_NC, &options).map_err(|e| e.to_string())?;
+        let mut start = bounds::Start::from_setup(&setup)?;
+        if from > 0 {
+            // Where the tool is now says nothing about where the program began.
+            start.position = None;
+        }
+        let checked = bounds::check_from(&all.lines, JOB_NC, &env, stock.as_ref(), &start)
+            .map_err(|e| e.to_string())?;
+        let watch = Geometry::new(&checked, &setup, &env, from);
+        let trace = checked.trace;
         if from == 0 {
+            all.watch = Some(watch);
             return Ok(all);
         }
         // Retract to the highest point the program itself uses, not above the travel.
@@ -202,7 +225,9 @@ async fn stages(d: &Arc<Daemon>, id: u64) -> Result<(), Stop> {
             },
             ..lead
         };
-        resumed(&all, &trace, from, &lead).map_err(|e| e.to_string())
+        let mut p = resumed(&all, &trace, from, &lead).map_err(|e| e.to_string())?;
+        p.watch = Some(watch);
+        Ok(p)
     })
     .await?;
     let total = program.total;
@@ -221,6 +246,48 @@ const DEFAULT_PLUNGE: f64 = 100.0;
 /// Where the tool may go: GRBL's `−$13x … 0`, with the work origin taken at machine zero.
 pub fn envelope(m: &super::config::MachineSettings) -> MachineEnvelope {
     MachineEnvelope::from_grbl(m.travel_mm, [0.0; 3])
+}
+
+/// The mill's offsets, options and settings for the job about to stream.
+async fn mill_setup(d: &Daemon) -> Result<MillSetup, Stop> {
+    let rx = d
+        .link
+        .read_setup()
+        .map_err(|e| Stop::failed(format!("reading the mill's offsets: {e}")))?;
+    match rx.await {
+        Ok(Ok(s)) => Ok(s),
+        Ok(Err(e)) => Err(Stop::failed(format!("reading the mill's offsets: {e}"))),
+        Err(_) => Err(Stop::failed(
+            "reading the mill's offsets: the link went away",
+        )),
+    }
+}
+
+/// The machine envelope in machine coordinates, the smaller of the configured travel and
+/// the mill's `$130…$132`; refuses a mill without soft limits unless the config opts out.
+fn checked_envelope(
+    m: &super::config::MachineSettings,
+    setup: &MillSetup,
+) -> Result<MachineEnvelope, Stop> {
+    if m.require_soft_limits && setup.soft_limits != Some(true) {
+        let seen = match setup.soft_limits {
+            Some(false) => "off ($20=0)",
+            _ => "not reported in $$",
+        };
+        return Err(Stop::failed(format!(
+            "the mill's soft limits are {seen}: jobs need them, since GRBL then refuses a \
+             target beyond its travel before moving (the last guard against a line damaged \
+             on the wire); turn them on (homing $22=1, then $20=1) or set \
+             machine.require_soft_limits = false"
+        )));
+    }
+    let mut travel = m.travel_mm;
+    for (t, mill) in travel.iter_mut().zip(setup.travel) {
+        if let Some(v) = mill.filter(|v| v.is_finite() && *v > 0.0) {
+            *t = t.min(v);
+        }
+    }
+    Ok(MachineEnvelope::from_grbl(travel, [0.0; 3]))
 }
 
 async fn render_stage(

@@ -282,6 +282,15 @@ impl Store {
         Ok(self.journal(id)?.append(Entry::Total { lines })?.clone())
     }
 
+    /// Records the mill's setup a job is checked and streamed against.
+    pub fn mill_setup(
+        &mut self,
+        id: u64,
+        setup: super::link::MillSetup,
+    ) -> Result<JobRecord, StoreError> {
+        Ok(self.journal(id)?.append(Entry::Mill { setup })?.clone())
+    }
+
     pub fn progress(
         &mut self,
         id: u64,

@@ -61,6 +61,16 @@ impl FakeMill {
 }
 
 impl MillLink for FakeMill {
+    fn read_setup(
+        &self,
+    ) -> Result<
+        tokio::sync::oneshot::Receiver<Result<isomill::daemon::link::MillSetup, LinkError>>,
+        LinkError,
+    > {
+        let (tx, rx) = tokio::sync::oneshot::channel();
+        let _ = tx.send(Ok(isomill::daemon::link::MillSetup::zero()));
+        Ok(rx)
+    }
     fn command(&self, cmd: MillCommand) -> Result<(), LinkError> {
         self.commands.lock().unwrap().push(cmd);
         if cmd == MillCommand::Abort {

@@ -34,7 +34,7 @@ const CELL: f64 = 0.05;
 fn settings(root: &Path, port: &Path, extra: &str) -> Settings {
     std::fs::create_dir_all(root.join("in")).unwrap();
     let text = format!(
-        "[serial]\nport = \"{}\"\n[machine]\ntravel_mm = [200, 200, 200]\nsafe_z_mm = 5\n\
+        "[serial]\nport = \"{}\"\n[machine]\ntravel_mm = [200, 200, 200]\nsafe_z_mm = 5\nrequire_soft_limits = false\n\
          [storage]\ndata_dir = \"data\"\ninput_dirs = [\"in\"]\n[api]\nsocket = \"api.sock\"\n\
          [timing]\nstatus_poll_ms = 50\ndead_after_polls = 40\n{extra}",
         port.display()
@@ -206,6 +206,16 @@ struct GatedMill {
 }
 
 impl MillLink for GatedMill {
+    fn read_setup(
+        &self,
+    ) -> Result<
+        tokio::sync::oneshot::Receiver<Result<isomill::daemon::link::MillSetup, LinkError>>,
+        LinkError,
+    > {
+        let (tx, rx) = tokio::sync::oneshot::channel();
+        let _ = tx.send(Ok(isomill::daemon::link::MillSetup::zero()));
+        Ok(rx)
+    }
     fn command(&self, cmd: MillCommand) -> Result<(), LinkError> {
         if cmd == MillCommand::Abort {
             if let Some(ev) = self.current.lock().unwrap().take() {
@@ -484,6 +494,7 @@ fn demo_program(dir: &Path) -> PathBuf {
 const DEMO_MACHINE: config::MachineSettings = config::MachineSettings {
     travel_mm: [200.0, 200.0, 200.0],
     safe_z_mm: 5.0,
+    require_soft_limits: false,
 };
 
 /// `p` (under the working directory) as a relative path, as `isomill demo --out out` gives.

@@ -87,9 +87,9 @@ fn fake_grbl_with(error_at: Option<usize>, first_ok_delay: Option<Duration>) -> 
                         out.extend_from_slice(b"\r\nGrbl 1.1h ['$' for help]\r\n");
                     }
                     b'?' if mute2.load(Ordering::SeqCst) => {}
-                    b'?' => {
-                        out.extend_from_slice(b"<Idle|MPos:0.000,0.000,0.000|Bf:15,128|FS:0,0>\r\n")
-                    }
+                    b'?' => out.extend_from_slice(
+                        b"<Idle|MPos:0.000,0.000,0.000|Bf:15,128|FS:0,0|WCO:0.000,0.000,0.000>\r\n",
+                    ),
                     b'!' | b'~' | 0x80..=0xff => {}
                     b'\n' => {
                         let l = String::from_utf8_lossy(&line).into_owned();
@@ -100,6 +100,21 @@ fn fake_grbl_with(error_at: Option<usize>, first_ok_delay: Option<Duration>) -> 
                             ),
                             "$$" => out.extend_from_slice(
                                 b"$130=200.000\r\n$131=200.000\r\n$132=100.000\r\nok\r\n",
+                            ),
+                            "$#" => {
+                                for p in [
+                                    "G54", "G55", "G56", "G57", "G58", "G59", "G28", "G30", "G92",
+                                ] {
+                                    out.extend_from_slice(
+                                        format!("[{p}:0.000,0.000,0.000]\r\n").as_bytes(),
+                                    );
+                                }
+                                out.extend_from_slice(
+                                    b"[TLO:0.000]\r\n[PRB:0.000,0.000,0.000:0]\r\nok\r\n",
+                                );
+                            }
+                            "$G" => out.extend_from_slice(
+                                b"[GC:G0 G54 G17 G21 G90 G94 M5 M9 T0 F0 S0]\r\nok\r\n",
                             ),
                             "G4P0" => out.extend_from_slice(b"ok\r\n"),
                             _ => {
@@ -143,7 +158,7 @@ fn fake_grbl_with(error_at: Option<usize>, first_ok_delay: Option<Duration>) -> 
 fn run_job(root: &Path, grbl: &FakeGrbl, lines: usize) -> JobRecord {
     std::fs::create_dir_all(root.join("in")).unwrap();
     let text = format!(
-        "[serial]\nport = \"{}\"\n[machine]\ntravel_mm = [200, 200, 100]\nsafe_z_mm = 5\n\
+        "[serial]\nport = \"{}\"\n[machine]\ntravel_mm = [200, 200, 100]\nsafe_z_mm = 5\nrequire_soft_limits = false\n\
          [storage]\ndata_dir = \"data\"\ninput_dirs = [\"in\"]\n[api]\nsocket = \"api.sock\"\n\
          [timing]\nstatus_poll_ms = 20\nwatchdog_ms = 30000\n",
         grbl.path
@@ -205,7 +220,7 @@ fn progress_of_a_resumed_program_starts_at_its_resume_point() {
     let dir = tempfile::tempdir().unwrap();
     let grbl = fake_grbl_with(None, Some(Duration::from_millis(300)));
     let text = format!(
-        "[serial]\nport = \"{}\"\n[machine]\ntravel_mm = [200, 200, 100]\nsafe_z_mm = 5\n\
+        "[serial]\nport = \"{}\"\n[machine]\ntravel_mm = [200, 200, 100]\nsafe_z_mm = 5\nrequire_soft_limits = false\n\
          [storage]\ndata_dir = \"data\"\n[api]\nsocket = \"api.sock\"\n\
          [timing]\nstatus_poll_ms = 20\nwatchdog_ms = 30000\n",
         grbl.path
@@ -235,6 +250,7 @@ fn progress_of_a_resumed_program_starts_at_its_resume_point() {
                 lines,
                 total: 9,
                 done_before: 7,
+                watch: None,
             },
             tx,
         )
@@ -309,7 +325,7 @@ fn grbl_error_fails_the_job_at_its_line() {
 fn dead_link_is_detected_and_reconnected() {
     let grbl = fake_grbl(None);
     let text = format!(
-        "[serial]\nport = \"{}\"\n[machine]\ntravel_mm = [200, 200, 100]\nsafe_z_mm = 5\n\
+        "[serial]\nport = \"{}\"\n[machine]\ntravel_mm = [200, 200, 100]\nsafe_z_mm = 5\nrequire_soft_limits = false\n\
          [storage]\ndata_dir = \"data\"\n[api]\nsocket = \"api.sock\"\n\
          [timing]\nstatus_poll_ms = 20\ndead_after_polls = 3\nreconnect_min_ms = 20\nreconnect_max_ms = 100\n",
         grbl.path

@@ -61,7 +61,7 @@ struct Running {
 fn start(root: &Path, timing: &str) -> Running {
     std::fs::create_dir_all(root.join("in")).unwrap();
     let text = format!(
-        "[serial]\nport = \"{}\"\n[machine]\ntravel_mm = [200, 200, 200]\nsafe_z_mm = 5\n\
+        "[serial]\nport = \"{}\"\n[machine]\ntravel_mm = [200, 200, 200]\nsafe_z_mm = 5\nrequire_soft_limits = false\n\
          [storage]\ndata_dir = \"data\"\ninput_dirs = [\"in\"]\n[api]\nsocket = \"api.sock\"\n\
          [timing]\nstatus_poll_ms = 20\nreconnect_min_ms = 50\nreconnect_max_ms = 200\n{timing}\n",
         root.join("mill").display()
@@ -349,7 +349,7 @@ fn sigkill_mid_job_leaves_it_interrupted_with_its_progress() {
     std::fs::write(
         &config,
         format!(
-            "[serial]\nport = \"{}\"\n[machine]\ntravel_mm = [200, 200, 200]\nsafe_z_mm = 5\n\
+            "[serial]\nport = \"{}\"\n[machine]\ntravel_mm = [200, 200, 200]\nsafe_z_mm = 5\nrequire_soft_limits = false\n\
              [storage]\ndata_dir = \"data\"\ninput_dirs = [\"in\"]\n[api]\nsocket = \"api.sock\"\n\
              [timing]\nstatus_poll_ms = 20\n",
             root.join("mill").display()

@@ -22,9 +22,7 @@ mod setup;
 mod stream;
 
 use super::config::{MachineSettings, SerialSettings, Timing};
-use super::link::{
-    LinkError, MillCommand, MillLink, MillSetup, MillStatus, Program, StreamEvent,
-};
+use super::link::{LinkError, MillCommand, MillLink, MillSetup, MillStatus, Program, StreamEvent};
 
 /// GRBL 1.1h's planner on an Uno, until `[OPT:]` says otherwise.
 const DEFAULT_PLANNER_BLOCKS: u16 = 15;

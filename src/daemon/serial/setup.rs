@@ -166,7 +166,10 @@ mod tests {
         agree(&s).unwrap();
         s.wco = [-180.0, 0.0, -1.5];
         let e = agree(&s).unwrap_err();
-        assert!(e.contains("WCO:-180.000") && e.contains("1.000,2.000,1.500"), "{e}");
+        assert!(
+            e.contains("WCO:-180.000") && e.contains("1.000,2.000,1.500"),
+            "{e}"
+        );
     }
 
     #[test]

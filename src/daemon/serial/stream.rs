@@ -95,6 +95,16 @@ impl Task {
                             }
                         }
                         let a = acked.last().copied().unwrap_or(executed);
+                        // A report that does not fit the program: hold, reset, fail.
+                        if let (None, Some(g)) = (&failure, &program.watch) {
+                            if let Some(v) =
+                                g.check(&st, a, executed, usize::from(self.planner_blocks()))
+                            {
+                                self.problem(v.to_string());
+                                failure = Some((None, v.to_string()));
+                                s.abort();
+                            }
+                        }
                         let _ = events
                             .send(StreamEvent::Progress { acked: a, executed })
                             .await;
