@@ -292,7 +292,8 @@ fn a_program_leaving_the_travel_is_refused_before_any_motion() {
             && reason.contains("travel"),
         "{reason}"
     );
-    assert_eq!(sim.lines_received(), setup, "nothing was streamed");
+    // Only the daemon's setup queries ($I, $$, $#, $G) reached the mill.
+    assert_eq!(sim.lines_received(), setup + 4, "nothing was streamed");
 }
 
 /// A daemon child process, killed with SIGKILL on drop.
