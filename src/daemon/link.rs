@@ -202,4 +202,8 @@ impl MillLink for NoMill {
     ) -> Result<(), LinkError> {
         Err(LinkError::NotConnected(Some(self.reason.clone())))
     }
+
+    fn read_setup(&self) -> Result<oneshot::Receiver<Result<MillSetup, LinkError>>, LinkError> {
+        Err(LinkError::NotConnected(Some(self.reason.clone())))
+    }
 }

@@ -208,7 +208,12 @@ impl Geometry {
                 (v > self.env.max[a] + REPORT_ROUNDING, self.env.max[a]),
             ] {
                 if out {
-                    return Some(Violation::Travel { pos, axis, bound });
+                    // `+ 0.0`: the top of the travel is 0, not `-0`.
+                    return Some(Violation::Travel {
+                        pos,
+                        axis,
+                        bound: bound + 0.0,
+                    });
                 }
             }
             for (out, bound) in [(v < self.lo[a], self.lo[a]), (v > self.hi[a], self.hi[a])] {

@@ -20,9 +20,16 @@ use super::daemon_serial::PTY;
 
 const CELL: f64 = 0.25;
 
+/// Lines the daemon sends before each job to read the mill's setup: `$I`, `$$`, `$#`, `$G`.
+const JOB_SETUP_LINES: u64 = 4;
+
 fn spawn_sim(dir: &Path, faults: &str) -> SimHandle {
+    spawn_sim_at(dir, faults, 0.0)
+}
+
+fn spawn_sim_at(dir: &Path, faults: &str, time_scale: f64) -> SimHandle {
     let mut cfg = SimConfig::new(dir.join("mill"));
-    cfg.time_scale = 0.0;
+    cfg.time_scale = time_scale;
     cfg.machine.stock = Some("-30,-30,-15:0,0,-5".parse::<StockBox>().unwrap());
     cfg.machine.cell = CELL;
     cfg.machine.tool = "ball:3".parse().unwrap();
@@ -134,7 +141,7 @@ fn full_job_completes_and_cuts() {
     assert_eq!(end.stage, Stage::Done, "{:?}", end.reason);
     let lines = text.lines().count() as u64;
     assert_eq!(end.executed_line, lines);
-    assert_eq!(sim.lines_received() - setup, lines);
+    assert_eq!(sim.lines_received() - setup, JOB_SETUP_LINES + lines);
     let cut = sim.stock().unwrap();
     assert!(max_diff(&cut, &fresh) > 1.0, "the job cut the stock");
 }
@@ -146,7 +153,7 @@ fn mill_error_fails_at_its_line_and_sends_nothing_after() {
     let d = start(dir.path(), "");
     d.wait_idle();
     // The sim counts every line it reads, the link's setup queries too.
-    let setup = sim.lines_received();
+    let setup = sim.lines_received() + JOB_SETUP_LINES;
     let k = 120 - setup;
     let end = d.run(&program());
     assert_eq!(end.stage, Stage::Failed);
@@ -181,12 +188,17 @@ fn alarm_fails_the_job_and_stops_the_queue() {
 }
 
 /// A mill that keeps answering `?` but never answers one line (so character counting waits
-/// for ever) makes no progress: status reports alone must not keep the job alive.
+/// for ever) makes no progress: status reports alone must not keep the job alive. The line
+/// is the program's last, so the mill is nowhere off the path (an earlier lost answer puts
+/// the mill one line ahead of the count, which the stream watch reports instead).
 #[test]
 fn a_mill_that_reports_but_never_answers_trips_the_watchdog() {
     let dir = tempfile::tempdir().unwrap();
-    let _sim = spawn_sim(dir.path(), "withhold-ok@150");
+    let sim = spawn_sim(dir.path(), "");
     let d = start(dir.path(), "watchdog_ms = 1000");
+    d.wait_idle();
+    let last = sim.lines_received() + JOB_SETUP_LINES + program().lines().count() as u64;
+    sim.with_machine(|m| m.faults_mut().spec.withhold_ok.push(last));
     let end = d.run(&program());
     assert_eq!(end.stage, Stage::Failed);
     let reason = end.reason.unwrap();
@@ -246,30 +258,69 @@ fn disconnect_interrupts_and_resume_cuts_like_an_uninterrupted_run() {
     assert!(diff <= CELL, "resumed cut differs by {diff} mm");
 }
 
+/// How much deeper than the fault-free run any cut may be (fault-free heights less cut
+/// heights, mm; 0 when nowhere deeper).
+fn deeper(cut: &HeightField, reference: &HeightField) -> f64 {
+    assert_eq!((cut.nx, cut.ny), (reference.nx, reference.ny));
+    reference
+        .heights
+        .iter()
+        .zip(&cut.heights)
+        .map(|(r, c)| f64::from(*r) - f64::from(*c))
+        .fold(0.0, f64::max)
+}
+
+/// Line noise on the wire: whatever the outcome, the cut is checked. A completed job must cut
+/// like a fault-free one; a stopped one may be deeper only by the detection bound
+/// (`daemon::watch`): a damaged line is seen at the first status report taken while the tool
+/// is off the program's path by more than the tolerance, so before the hold it moves at most
+/// one report interval T and then stops in v²/2a. Along Z that is `v_z·T + v_z²/(2·a_z)`
+/// (the sim's `$112` and `$122`), plus the tolerance, plus the program's own Z range for a
+/// sideways excursion at cutting depth. T is taken as ten times the 20 ms status interval
+/// (a loaded machine answers late), in simulated seconds at the time scale used.
 #[test]
 fn line_noise_never_cuts_wrong() {
+    const TIME_SCALE: f64 = 2.0;
     let reference = reference_cut();
-    for seed in [1u64, 2] {
+    let settings = isomill_sim::settings::Settings::default();
+    let v_z = settings.max_rate(2) / 60.0;
+    let a_z = settings.accel(2);
+    let t = 10.0 * 0.020 * TIME_SCALE;
+    let z_range = 1.6;
+    let bound = 0.02 + v_z * t + v_z * v_z / (2.0 * a_z) + z_range;
+    eprintln!("line noise: detection bound {bound:.2} mm");
+    for faults in [
+        "corrupt-rx=0.001,drop-rx=0.001,corrupt-tx=0.001,seed=1",
+        "corrupt-rx=0.001,drop-rx=0.001,corrupt-tx=0.001,seed=2",
+        "drop-rx=0.0002,seed=3",
+    ] {
         let dir = tempfile::tempdir().unwrap();
-        let sim = spawn_sim(
-            dir.path(),
-            &format!("corrupt-rx=0.001,drop-rx=0.001,corrupt-tx=0.001,seed={seed}"),
-        );
+        let sim = spawn_sim_at(dir.path(), faults, TIME_SCALE);
         let d = start(dir.path(), "watchdog_ms = 3000");
         let end = d.run(&program());
         let cut = sim.stock().unwrap();
+        let deeper = deeper(&cut, &reference);
+        eprintln!(
+            "line noise, {faults}: {} {:?}; {deeper:.3} mm deeper than the fault-free cut",
+            end.stage, end.reason
+        );
         match end.stage {
             Stage::Done => {
                 let diff = max_diff(&cut, &reference);
-                assert!(diff <= CELL, "seed {seed}: completed but off by {diff} mm");
+                assert!(diff <= CELL, "{faults}: completed but off by {diff} mm");
             }
             Stage::Failed | Stage::Interrupted => {
-                // Stopped: the mill refused a damaged line, or the link gave up.
-                assert!(end.reason.is_some(), "seed {seed}");
+                // Stopped: the mill refused a damaged line, the watch saw a report that does
+                // not fit the program, or the link gave up.
+                assert!(end.reason.is_some(), "{faults}");
+                assert!(
+                    deeper <= bound,
+                    "{faults}: cut {deeper} mm deeper than the fault-free run, beyond the \
+                     detection bound {bound} mm"
+                );
             }
-            other => panic!("seed {seed}: {other}"),
+            other => panic!("{faults}: {other}"),
         }
-        eprintln!("line noise, seed {seed}: {} {:?}", end.stage, end.reason);
     }
 }
 
@@ -292,8 +343,11 @@ fn a_program_leaving_the_travel_is_refused_before_any_motion() {
             && reason.contains("travel"),
         "{reason}"
     );
-    // Only the daemon's setup queries ($I, $$, $#, $G) reached the mill.
-    assert_eq!(sim.lines_received(), setup + 4, "nothing was streamed");
+    assert_eq!(
+        sim.lines_received(),
+        setup + JOB_SETUP_LINES,
+        "nothing but the setup queries reached the mill"
+    );
 }
 
 /// A daemon child process, killed with SIGKILL on drop.
