@@ -4,7 +4,9 @@
 //! The stock sits in GRBL's negative machine space (homed at the positive end, work origin at
 //! machine zero): X from −size to 0, Y likewise, and its top `machine.safe_z_mm` below Z 0,
 //! so that the retract height (stock top + safe Z) is inside the travel. The job's margin is
-//! kept uncut on every side: the planner is given the stock without it.
+//! kept uncut on every side: the planner is given the stock without it. The program and its
+//! stock are therefore in machine coordinates, and the checking stage holds them there: on
+//! a mill with a work offset the program's moves land elsewhere and are refused.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};

@@ -205,6 +205,12 @@ async fn stages(d: &Arc<Daemon>, id: u64) -> Result<(), Stop> {
         let checked = bounds::check_from(&all.lines, JOB_NC, &env, stock.as_ref(), &start)
             .map_err(|e| e.to_string())?;
         let watch = Geometry::new(&checked, &setup, &env, from);
+        // The top of the travel in the work coordinates in force at the resume point.
+        let at = checked.steps.partition_point(|s| s.line <= from);
+        let travel_top = match at.checked_sub(1) {
+            Some(i) => lead.safe_z - (checked.steps[i].to[2] - checked.trace[i][2]),
+            None => lead.safe_z,
+        };
         let trace = checked.trace;
         if from == 0 {
             all.watch = Some(watch);
@@ -217,7 +223,11 @@ async fn stages(d: &Arc<Daemon>, id: u64) -> Result<(), Stop> {
             .filter(|z| z.is_finite())
             .fold(f64::NEG_INFINITY, f64::max);
         let lead = LeadIn {
-            safe_z: top.min(lead.safe_z),
+            safe_z: if travel_top.is_finite() {
+                top.min(travel_top)
+            } else {
+                top.min(lead.safe_z)
+            },
             plunge: if lead.plunge.is_finite() {
                 lead.plunge
             } else {

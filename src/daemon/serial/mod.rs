@@ -3,7 +3,8 @@
 //!
 //! One task owns the port. It connects (with backoff), resets the board and waits for the
 //! banner, reads `$I` (RX buffer size from `[OPT:]`) and `$$`, then polls `?` with at most one
-//! request outstanding. No status for `dead_after_polls` intervals, end of file or an I/O
+//! request outstanding. Before each job it reads the mill's setup (`setup`: offsets, options,
+//! settings, position). No status for `dead_after_polls` intervals, end of file or an I/O
 //! error means the link is dead: the task reconnects. A banner nobody asked for means the
 //! board reset.
 

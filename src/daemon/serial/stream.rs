@@ -1,6 +1,9 @@
 //! Streaming one program through the protocol crate's streamer, and what its events mean
 //! for the job: `error:N` holds, waits for the mill to stop and resets (the job fails at that
-//! line); `ALARM:N` or a reset of the mill fails it at once; a silent link fails it too.
+//! line); `ALARM:N` or a reset of the mill fails it at once; a silent link fails it too. A
+//! status report that does not fit the program (`daemon::watch`: outside the travel or the
+//! program's extent, off its path, another work offset) holds, resets and fails it the same
+//! way, naming what the report showed.
 
 use isomill_protocol::{
     Event as PEvent, HaltReason, MachineState, Program as PProgram, Realtime, Streamer,
