@@ -215,11 +215,13 @@ fn mist_is_refused_on_a_mill_whose_build_has_no_m_option() {
     refused_before_motion(&sim, before, &end, &["line 5", "M7", "`M`", "[OPT:V]"]);
 }
 
-/// A GRBL that reports build options `VM` and soft limits on, answers `ok` to every other
-/// line and keeps them.
+/// A GRBL that reports the given build options and soft limits on, answers `ok` to every
+/// other line and keeps them. With `stray` set, once a program line has arrived it reports
+/// itself running at machine X +25.5, Z +10.5 (outside the travel), until a feed hold.
 struct ScriptedGrbl {
     stop: Arc<AtomicBool>,
     lines: Arc<Mutex<Vec<String>>>,
+    holds: Arc<Mutex<usize>>,
     thread: Option<std::thread::JoinHandle<()>>,
     _slave: TTYPort,
     path: String,
@@ -235,6 +237,10 @@ impl Drop for ScriptedGrbl {
 }
 
 fn scripted_grbl(options: &'static str) -> ScriptedGrbl {
+    scripted_grbl_with(options, false)
+}
+
+fn scripted_grbl_with(options: &'static str, stray: bool) -> ScriptedGrbl {
     let (mut master, slave) = {
         let _g = PTY.lock().unwrap();
         TTYPort::pair().unwrap()
@@ -243,9 +249,11 @@ fn scripted_grbl(options: &'static str) -> ScriptedGrbl {
     master.set_timeout(Duration::from_millis(20)).unwrap();
     let stop = Arc::new(AtomicBool::new(false));
     let lines = Arc::new(Mutex::new(Vec::new()));
-    let (stop2, lines2) = (stop.clone(), lines.clone());
+    let holds = Arc::new(Mutex::new(0usize));
+    let (stop2, lines2, holds2) = (stop.clone(), lines.clone(), holds.clone());
     let thread = std::thread::spawn(move || {
         let mut line = Vec::new();
+        let (mut running, mut held) = (false, false);
         let mut buf = [0u8; 256];
         while !stop2.load(Ordering::SeqCst) {
             let got = match master.read(&mut buf) {
@@ -257,12 +265,21 @@ fn scripted_grbl(options: &'static str) -> ScriptedGrbl {
                 match b {
                     0x18 => {
                         line.clear();
+                        (running, held) = (false, false);
                         out.push_str("\r\nGrbl 1.1h ['$' for help]\r\n");
                     }
+                    b'?' if running => out.push_str(&format!(
+                        "<{}|MPos:25.500,0.000,10.500|Bf:14,120|FS:500,0|WCO:0.000,0.000,0.000>\r\n",
+                        if held { "Hold:0" } else { "Run" }
+                    )),
                     b'?' => out.push_str(
                         "<Idle|MPos:0.000,0.000,0.000|Bf:15,128|FS:0,0|WCO:0.000,0.000,0.000>\r\n",
                     ),
-                    b'!' | b'~' | 0x80..=0xff | b'\r' => {}
+                    b'!' => {
+                        *holds2.lock().unwrap() += 1;
+                        held = true;
+                    }
+                    b'~' | 0x80..=0xff | b'\r' => {}
                     b'\n' => {
                         let l = String::from_utf8_lossy(&line).into_owned();
                         line.clear();
@@ -280,7 +297,10 @@ fn scripted_grbl(options: &'static str) -> ScriptedGrbl {
                                 out.push_str("[G92:0.000,0.000,0.000]\r\n[TLO:0.000]\r\n");
                             }
                             "$G" => out.push_str("[GC:G0 G54 G17 G21 G90 G94 M5 M9 T0 F0 S0]\r\n"),
-                            _ => lines2.lock().unwrap().push(l),
+                            _ => {
+                                running = stray;
+                                lines2.lock().unwrap().push(l)
+                            }
                         }
                         out.push_str("ok\r\n");
                     }
@@ -295,6 +315,7 @@ fn scripted_grbl(options: &'static str) -> ScriptedGrbl {
     ScriptedGrbl {
         stop,
         lines,
+        holds,
         thread: Some(thread),
         _slave: slave,
         path,
@@ -324,4 +345,21 @@ fn mist_runs_on_a_mill_whose_build_reports_m() {
             );
         }
     }
+}
+
+/// The daemon's own status showing the mill outside the travel mid-job (as seen with line
+/// noise on the real firmware): feed hold at once, the job fails saying what was seen.
+#[test]
+fn a_reported_position_outside_the_travel_holds_and_fails_the_job() {
+    let dir = tempfile::tempdir().unwrap();
+    let grbl = scripted_grbl_with("V", true);
+    let d = daemon(dir.path(), Path::new(&grbl.path), "");
+    let end = run(&d, dir.path(), &program());
+    assert_eq!(end.stage, Stage::Failed, "{:?}", end.reason);
+    let reason = end.reason.unwrap();
+    assert!(
+        reason.contains("25.500,0.000,10.500") && reason.contains("outside the machine travel"),
+        "{reason}"
+    );
+    assert!(*grbl.holds.lock().unwrap() >= 1, "a feed hold was sent");
 }
