@@ -12,7 +12,8 @@
 //! - [`realtime`]: the single-byte realtime commands.
 //! - [`program`] + [`streamer`]: a program stripped for sending, and a sans-IO
 //!   character-counting sender.
-//! - [`codes`]: the error and alarm tables.
+//! - [`codes`]: the error and alarm tables; [`options`]: the `$I` build options and the
+//!   lines each decides.
 //! - [`motion`]: GRBL's planner arithmetic (junction speeds, replanning, look-ahead run
 //!   time), shared by the simulated mill and the host's run-time estimate.
 //!
@@ -33,6 +34,7 @@ pub mod modal;
 pub mod modal_report;
 pub mod motion;
 pub mod numfmt;
+pub mod options;
 pub mod preparse;
 pub mod program;
 pub mod realtime;
@@ -49,6 +51,7 @@ pub use modal::{
     Coolant, Distance, FeedMode, ModalState, MotionMode, Plane, ProgramFlow, Spindle,
     ToolLengthMode, Units,
 };
+pub use options::{BuildOption, BuildOptions, Gate, Refusal, OPTIONS};
 pub use preparse::{preparse, LineAssembler, Preparsed, MAX_LINE_CHARS};
 pub use program::{LoadError, PreparedLine, Program, SendKind};
 pub use realtime::{classify_rx_byte, Realtime, RxByte};

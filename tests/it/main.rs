@@ -10,6 +10,7 @@ mod daemon_demo;
 mod daemon_inputs;
 mod daemon_jobs;
 mod daemon_journal;
+mod daemon_offsets;
 mod daemon_serial;
 mod daemon_sim;
 mod depthmap;

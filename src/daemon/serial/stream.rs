@@ -1,6 +1,9 @@
 //! Streaming one program through the protocol crate's streamer, and what its events mean
 //! for the job: `error:N` holds, waits for the mill to stop and resets (the job fails at that
-//! line); `ALARM:N` or a reset of the mill fails it at once; a silent link fails it too.
+//! line); `ALARM:N` or a reset of the mill fails it at once; a silent link fails it too. A
+//! status report that does not fit the program (`daemon::watch`: outside the travel or the
+//! program's extent, off its path, another work offset) holds, resets and fails it the same
+//! way, naming what the report showed.
 
 use isomill_protocol::{
     Event as PEvent, HaltReason, MachineState, Program as PProgram, Realtime, Streamer,
@@ -95,6 +98,16 @@ impl Task {
                             }
                         }
                         let a = acked.last().copied().unwrap_or(executed);
+                        // A report that does not fit the program: hold, reset, fail.
+                        if let (None, Some(g)) = (&failure, &program.watch) {
+                            if let Some(v) =
+                                g.check(&st, a, executed, usize::from(self.planner_blocks()))
+                            {
+                                self.problem(v.to_string());
+                                failure = Some((None, v.to_string()));
+                                s.abort();
+                            }
+                        }
                         let _ = events
                             .send(StreamEvent::Progress { acked: a, executed })
                             .await;
@@ -181,6 +194,7 @@ impl Task {
                         }
                     }
                     Some(Ctl::Command(MillCommand::Unlock)) => {}
+                    Some(Ctl::Setup(reply)) => { let _ = reply.send(Err(crate::daemon::link::LinkError::Busy("a program is streaming".into()))); }
                     Some(Ctl::Stream { events: other, .. }) => {
                         let _ = other.try_send(fail(None, "a program is already streaming".into()));
                     }
