@@ -11,6 +11,7 @@ use crate::daemon::api::{DaemonStatus, Event, Request};
 use crate::daemon::client::Client;
 use crate::daemon::job::Stage;
 use crate::daemon::journal::JobRecord;
+use crate::daemon::store::Unreadable;
 
 /// Default socket when neither `--socket` nor `ISOMILL_SOCKET` is given.
 pub const DEFAULT_SOCKET: &str = "/run/isomill/api.sock";
@@ -202,6 +203,19 @@ fn print_human(req: &Request, reply: &Value) -> anyhow::Result<()> {
             }
             for j in &jobs {
                 println!("{}", job_line(j));
+            }
+            // Damaged journals stay listed: the job exists on disk, only its record is lost.
+            let damaged: Vec<Unreadable> = match &reply["unreadable"] {
+                Value::Null => Vec::new(),
+                v => serde_json::from_value(v.clone())?,
+            };
+            for u in &damaged {
+                println!(
+                    "{:>6}  journal unreadable: {} ({})",
+                    u.id,
+                    u.reason,
+                    u.dir.display()
+                );
             }
         }
         Request::Submit { .. } | Request::ResumeJob { .. } => {

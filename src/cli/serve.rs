@@ -40,7 +40,7 @@ async fn serve(settings: config::Settings) -> anyhow::Result<()> {
     }
     for (path, why) in &recovery.unreadable {
         tracing::error!(
-            "{}: journal unreadable, job left as is: {why}",
+            "{}: journal unreadable, job left as is (listed by `jobs`): {why}",
             path.display()
         );
     }

@@ -4,6 +4,9 @@
 //! file as one snapshot (temporary file, rename, fsync of the directory), so the file never
 //! holds less than a complete state. A crash can only tear the last line, which is dropped
 //! with a warning; a bad line anywhere else means the file was damaged and is reported.
+//!
+//! The file is opened for each entry and closed after it: a store holds thousands of
+//! journals, and a handle per journal would run the daemon out of file descriptors.
 
 use std::fs::{File, OpenOptions};
 use std::io::{self, Write};
@@ -58,6 +61,10 @@ pub struct JobRecord {
     pub from_line: u64,
     pub submitted_ms: u64,
     pub updated_ms: u64,
+    /// An operator has let the queue run again since this job ended failed or interrupted.
+    /// Until then its failure keeps the queue stopped, across restarts too.
+    #[serde(default)]
+    pub acknowledged: bool,
 }
 
 impl JobRecord {
@@ -76,6 +83,7 @@ impl JobRecord {
             from_line,
             submitted_ms: now,
             updated_ms: now,
+            acknowledged: false,
         }
     }
 }
@@ -102,6 +110,10 @@ pub enum Entry {
     Progress {
         acked: u64,
         executed: u64,
+        at_ms: u64,
+    },
+    /// The operator let the queue run again after this job ended.
+    Acknowledged {
         at_ms: u64,
     },
 }
@@ -158,16 +170,19 @@ pub fn apply(rec: &mut JobRecord, entry: &Entry) -> Result<(), JournalError> {
             rec.executed_line = *executed;
             rec.updated_ms = *at_ms;
         }
+        Entry::Acknowledged { at_ms } => {
+            rec.acknowledged = true;
+            rec.updated_ms = *at_ms;
+        }
     }
     Ok(())
 }
 
-/// An open journal with the state it describes.
+/// A job's journal with the state it describes (no file held open between entries).
 #[derive(Debug)]
 pub struct Journal {
     path: PathBuf,
     dir: PathBuf,
-    file: File,
     since_snapshot: usize,
     record: JobRecord,
 }
@@ -206,7 +221,6 @@ impl Journal {
         let path = dir.join(JOURNAL_FILE);
         write_snapshot(&path, dir, &rec)?;
         Ok(Journal {
-            file: open_append(&path)?,
             path,
             dir: dir.to_path_buf(),
             since_snapshot: 0,
@@ -269,7 +283,6 @@ impl Journal {
             torn = true;
         }
         let mut j = Journal {
-            file: open_append(&path)?,
             path,
             dir: dir.to_path_buf(),
             since_snapshot: since.saturating_sub(1),
@@ -297,9 +310,9 @@ impl Journal {
             serde_json::to_string(&entry).map_err(|e| io_err(&self.path)(io::Error::other(e)))?;
         line.push('\n');
         // One write per entry, so a crash leaves at most this line torn.
-        self.file
-            .write_all(line.as_bytes())
-            .and_then(|()| self.file.sync_data())
+        let mut file = open_append(&self.path)?;
+        file.write_all(line.as_bytes())
+            .and_then(|()| file.sync_data())
             .map_err(io_err(&self.path))?;
         self.record = next;
         self.since_snapshot += 1;
@@ -324,6 +337,14 @@ impl Journal {
         })
     }
 
+    /// Records that the operator let the queue run again after this job ended.
+    pub fn acknowledge(&mut self) -> Result<&JobRecord, JournalError> {
+        if self.record.acknowledged {
+            return Ok(&self.record);
+        }
+        self.append(Entry::Acknowledged { at_ms: now_ms() })
+    }
+
     pub fn progress(&mut self, acked: u64, executed: u64) -> Result<&JobRecord, JournalError> {
         if acked == self.record.acked_line && executed == self.record.executed_line {
             return Ok(&self.record);
@@ -338,8 +359,6 @@ impl Journal {
     /// Rewrites the file as a single snapshot of the current state.
     pub fn compact(&mut self) -> Result<(), JournalError> {
         write_snapshot(&self.path, &self.dir, &self.record)?;
-        // The old handle points at the replaced inode.
-        self.file = open_append(&self.path)?;
         self.since_snapshot = 0;
         Ok(())
     }

@@ -249,11 +249,16 @@ impl Daemon {
             }
             Request::Status => Ok(json!({ "status": self.status().await.map_err(s)? })),
             Request::Jobs => {
-                let jobs = self
-                    .with_store(|st| Ok(st.jobs().cloned().collect::<Vec<_>>()))
+                let (jobs, unreadable) = self
+                    .with_store(|st| {
+                        Ok((
+                            st.jobs().cloned().collect::<Vec<_>>(),
+                            st.unreadable().cloned().collect::<Vec<_>>(),
+                        ))
+                    })
                     .await
                     .map_err(s)?;
-                Ok(json!({ "jobs": jobs }))
+                Ok(json!({ "jobs": jobs, "unreadable": unreadable }))
             }
             Request::Hold => {
                 let r = self.mill(MillCommand::Hold);

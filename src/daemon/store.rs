@@ -4,6 +4,19 @@
 //! its artefacts) and `queue.json` (whether the queue is stopped, and why). A job directory is
 //! built under a hidden name and renamed into place, so a crash during submission leaves
 //! nothing that looks like a job.
+//!
+//! Nothing starts by itself after trouble. A stopping stage makes the stop durable in
+//! `queue.json` before the job's journal records the failure, so a crash between the two
+//! leaves the queue stopped. Opening the store stops the queue as well for any job found
+//! running, any job that failed or was interrupted with no operator since (the journal's
+//! `acknowledged` entry), and any job whose journal cannot be read. A damaged journal stays
+//! listed ([`Store::unreadable`]) and on disk as it is.
+//!
+//! A journal torn in its last line is read without that line: one write per entry means a
+//! crash mid-write can tear only the last one, and the state before it is a true (older)
+//! state, with the job then marked interrupted at progress no later than the truth. A bad
+//! line before the last, an empty or a missing journal cannot come from a crash: the job is
+//! unreadable.
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -54,6 +67,18 @@ fn io_err(path: &Path) -> impl FnOnce(io::Error) -> StoreError + '_ {
 #[serde(deny_unknown_fields)]
 struct QueueFile {
     stopped: Option<String>,
+    /// Damaged journals the operator has seen (job id → the reason then): they stop the
+    /// queue again only if the damage changes.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    seen_unreadable: BTreeMap<u64, String>,
+}
+
+/// A job directory whose journal cannot be read: listed with the reason, left untouched.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Unreadable {
+    pub id: u64,
+    pub dir: PathBuf,
+    pub reason: String,
 }
 
 /// What was found when the store was opened.
@@ -70,6 +95,9 @@ pub struct Recovery {
 pub struct Store {
     root: PathBuf,
     jobs: BTreeMap<u64, Journal>,
+    unreadable: BTreeMap<u64, Unreadable>,
+    /// Of `unreadable`, those the operator has let the queue run past.
+    seen_unreadable: BTreeMap<u64, String>,
     stopped: Option<String>,
     /// Above every job directory seen, readable or not, so no number is ever reused.
     next_id: u64,
@@ -84,12 +112,14 @@ fn sync_dir(dir: &Path) -> Result<(), StoreError> {
 impl Store {
     /// Opens (creating if needed) the store under `data_dir` and recovers from a crash: every
     /// job found in an active stage is marked interrupted and the queue is stopped, because
-    /// motion must never resume by itself.
+    /// motion must never resume by itself. A failure no operator has seen and an unreadable
+    /// journal stop the queue too.
     pub fn open(data_dir: &Path) -> Result<(Store, Recovery), StoreError> {
         let jobs_dir = data_dir.join("jobs");
         std::fs::create_dir_all(&jobs_dir).map_err(io_err(&jobs_dir))?;
         let mut rec = Recovery::default();
         let mut jobs = BTreeMap::new();
+        let mut unreadable = BTreeMap::new();
         let mut next_id = 1;
         let entries = std::fs::read_dir(&jobs_dir).map_err(io_err(&jobs_dir))?;
         for entry in entries {
@@ -109,68 +139,111 @@ impl Store {
                 continue;
             };
             next_id = next_id.max(id + 1);
-            match Journal::open(&path) {
+            let reason = match Journal::open(&path) {
                 Ok((j, w)) => {
                     rec.warnings.extend(w);
-                    if j.record().id != id {
-                        rec.unreadable.push((
-                            path,
-                            format!("journal names job {}, directory {id}", j.record().id),
-                        ));
+                    if j.record().id == id {
+                        jobs.insert(id, j);
                         continue;
                     }
-                    jobs.insert(id, j);
+                    format!("journal names job {}, directory {id}", j.record().id)
                 }
-                Err(e) => rec.unreadable.push((path, e.to_string())),
-            }
+                Err(e) => e.to_string(),
+            };
+            rec.unreadable.push((path.clone(), reason.clone()));
+            unreadable.insert(
+                id,
+                Unreadable {
+                    id,
+                    dir: path,
+                    reason,
+                },
+            );
         }
         let qpath = data_dir.join("queue.json");
-        let mut stopped = match std::fs::read(&qpath) {
-            Ok(b) => {
-                serde_json::from_slice::<QueueFile>(&b)
-                    .map_err(|e| io_err(&qpath)(io::Error::other(e)))?
-                    .stopped
-            }
-            Err(e) if e.kind() == io::ErrorKind::NotFound => None,
+        let queue = match std::fs::read(&qpath) {
+            Ok(b) => serde_json::from_slice::<QueueFile>(&b)
+                .map_err(|e| io_err(&qpath)(io::Error::other(e)))?,
+            Err(e) if e.kind() == io::ErrorKind::NotFound => QueueFile::default(),
             Err(e) => return Err(io_err(&qpath)(e)),
         };
-        for (id, j) in jobs.iter_mut() {
-            if j.record().stage.is_active() {
-                let was = j.record().stage;
-                j.stage(
-                    Stage::Interrupted,
-                    Some(format!("the daemon stopped while the job was {was}")),
-                    None,
-                )?;
-                rec.interrupted.push(*id);
-            }
-        }
-        if !rec.interrupted.is_empty() {
-            stopped = Some(format!(
-                "job {} was interrupted by a daemon restart",
-                rec.interrupted[0]
-            ));
-        }
+        let running: Vec<u64> = jobs
+            .values()
+            .map(Journal::record)
+            .filter(|r| r.stage.is_active())
+            .map(|r| r.id)
+            .collect();
+        let unseen_failure = jobs
+            .values()
+            .map(Journal::record)
+            .find(|r| matches!(r.stage, Stage::Failed | Stage::Interrupted) && !r.acknowledged);
+        let unseen_damage = unreadable
+            .values()
+            .find(|u| queue.seen_unreadable.get(&u.id) != Some(&u.reason));
+        let why = if let Some(id) = running.first() {
+            Some(format!("job {id} was interrupted by a daemon restart"))
+        } else if let Some(u) = unseen_damage {
+            Some(format!("job {}: journal unreadable: {}", u.id, u.reason))
+        } else {
+            unseen_failure.map(|r| {
+                format!(
+                    "job {} {}: {} (not yet seen by an operator)",
+                    r.id,
+                    r.stage,
+                    r.reason.as_deref().unwrap_or("no reason recorded")
+                )
+            })
+        };
+        // Only damage still present stays remembered as seen.
+        let seen_unreadable = queue
+            .seen_unreadable
+            .into_iter()
+            .filter(|(id, why)| unreadable.get(id).is_some_and(|u| &u.reason == why))
+            .collect();
         let mut store = Store {
             root: data_dir.to_path_buf(),
             jobs,
+            unreadable,
+            seen_unreadable,
             stopped: None,
             next_id,
         };
-        store.set_stopped(stopped)?;
+        // The stop is durable before any journal changes, as in `stage`.
+        store.set_stopped(why.or(queue.stopped))?;
+        for id in running {
+            let j = store.journal(id)?;
+            let was = j.record().stage;
+            j.stage(
+                Stage::Interrupted,
+                Some(format!("the daemon stopped while the job was {was}")),
+                None,
+            )?;
+            rec.interrupted.push(id);
+        }
         Ok((store, rec))
     }
 
+    /// Records whether the queue is stopped. A stop holds in memory even when the file
+    /// cannot be written, so the runner never starts a job it could not account for.
     fn set_stopped(&mut self, stopped: Option<String>) -> Result<(), StoreError> {
+        if stopped.is_some() {
+            self.stopped.clone_from(&stopped);
+        }
         let path = self.root.join("queue.json");
         let text = serde_json::to_string(&QueueFile {
             stopped: stopped.clone(),
+            seen_unreadable: self.seen_unreadable.clone(),
         })
         .map_err(|e| io_err(&path)(io::Error::other(e)))?;
         write_atomic(&path, |w| w.write_all(text.as_bytes())).map_err(io_err(&path))?;
         sync_dir(&self.root)?;
         self.stopped = stopped;
         Ok(())
+    }
+
+    /// Job directories whose journal could not be read when the store was opened.
+    pub fn unreadable(&self) -> impl Iterator<Item = &Unreadable> {
+        self.unreadable.values()
     }
 
     pub fn job_dir(&self, id: u64) -> PathBuf {
@@ -245,7 +318,7 @@ impl Store {
         let dir = self.job_dir(id);
         std::fs::rename(&tmp, &dir).map_err(io_err(&dir))?;
         sync_dir(&jobs_dir)?;
-        // The journal's handle followed the rename (same inode); reopen for a clean path.
+        // Read back from its final place, so later entries go to the path that stays.
         let (j, _) = Journal::open(&dir)?;
         let rec = j.record().clone();
         self.jobs.insert(id, j);
@@ -266,16 +339,31 @@ impl Store {
         reason: Option<String>,
         line: Option<u64>,
     ) -> Result<JobRecord, StoreError> {
-        let j = self.journal(id)?;
-        let was_active = j.record().stage.is_active();
-        let rec = j.stage(stage, reason.clone(), line)?.clone();
+        let now = self.journal(id)?.record().stage;
         let stops = matches!(stage, Stage::Failed | Stage::Interrupted)
-            || (stage == Stage::Aborted && was_active);
-        if stops {
-            let why = reason.unwrap_or_else(|| stage.to_string());
+            || (stage == Stage::Aborted && now.is_active());
+        // A terminal job refuses the change below; it must not stop the queue either.
+        if stops && !now.is_terminal() {
+            let why = reason.as_deref().unwrap_or("no reason given");
             self.set_stopped(Some(format!("job {id} {stage}: {why}")))?;
         }
-        Ok(rec)
+        Ok(self.journal(id)?.stage(stage, reason, line)?.clone())
+    }
+
+    /// Marks every failure and every damaged journal as seen by the operator, before the
+    /// queue may run again.
+    fn acknowledge_all(&mut self) -> Result<(), StoreError> {
+        for j in self.jobs.values_mut() {
+            if matches!(j.record().stage, Stage::Failed | Stage::Interrupted) {
+                j.acknowledge()?;
+            }
+        }
+        self.seen_unreadable = self
+            .unreadable
+            .values()
+            .map(|u| (u.id, u.reason.clone()))
+            .collect();
+        Ok(())
     }
 
     pub fn total(&mut self, id: u64, lines: u64) -> Result<JobRecord, StoreError> {
@@ -293,6 +381,7 @@ impl Store {
 
     /// Lets the queue run again after the operator has looked.
     pub fn resume_queue(&mut self) -> Result<(), StoreError> {
+        self.acknowledge_all()?;
         self.set_stopped(None)
     }
 
@@ -311,6 +400,7 @@ impl Store {
                 None,
             )?;
         }
+        self.acknowledge_all()?;
         self.set_stopped(None)?;
         Ok(queued)
     }
