@@ -334,6 +334,7 @@ fn via_daemon(port: &Path, text: &str, plan: &StreamPlan) -> Result<f64, String>
             dead_after_polls: 40,
             reconnect_min: Duration::from_millis(100),
             reconnect_max: Duration::from_secs(1),
+            link_wait: Duration::from_secs(10),
         };
         let link = Arc::new(SerialLink::spawn(
             SerialSettings {

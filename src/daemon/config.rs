@@ -39,6 +39,7 @@
 //! dead_after_polls = 10
 //! reconnect_min_ms = 500
 //! reconnect_max_ms = 30000
+//! link_wait_ms = 60000         # a job ready to stream waits this long for the mill link
 //! ```
 
 use std::collections::BTreeMap;
@@ -160,6 +161,9 @@ pub struct Timing {
     pub dead_after_polls: u32,
     pub reconnect_min: Duration,
     pub reconnect_max: Duration,
+    /// How long a job ready to stream waits for the mill link to come up (just after start,
+    /// during a reconnect) before it fails.
+    pub link_wait: Duration,
 }
 
 // ---- the file as written -------------------------------------------------------------
@@ -246,6 +250,7 @@ struct RawTiming {
     dead_after_polls: Option<i64>,
     reconnect_min_ms: Option<i64>,
     reconnect_max_ms: Option<i64>,
+    link_wait_ms: Option<i64>,
 }
 
 // ---- loading and checking ------------------------------------------------------------
@@ -483,6 +488,12 @@ fn validate(raw: RawConfig, file: &Path, base: &Path) -> Result<Settings, Config
             "must not be less than timing.reconnect_min_ms",
         ));
     }
+    let link_wait = c.millis(
+        "timing.link_wait_ms",
+        t.link_wait_ms,
+        60_000,
+        (0, 3_600_000),
+    )?;
 
     Ok(Settings {
         serial: SerialSettings {
@@ -511,6 +522,7 @@ fn validate(raw: RawConfig, file: &Path, base: &Path) -> Result<Settings, Config
             dead_after_polls,
             reconnect_min,
             reconnect_max,
+            link_wait,
         },
     })
 }

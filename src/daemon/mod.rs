@@ -16,6 +16,7 @@ pub mod lock;
 pub mod paths;
 pub mod planning;
 pub mod program;
+pub mod ratelimit;
 pub mod resume;
 pub mod runner;
 pub mod serial;

@@ -1,7 +1,13 @@
 //! Runs the queue: one job at a time, each through its stages, every step journalled.
 //!
 //! CPU work (loading, rendering, shading, planning) runs on blocking threads; the runtime
-//! only waits for it. A failure at any stage fails the job and stops the queue.
+//! only waits for it. A failure at any stage fails the job and stops the queue. A job ready
+//! to stream while the mill link is still coming up (just after start, during a reconnect)
+//! waits for it, up to `timing.link_wait`.
+//!
+//! Errors met in the loop are logged through rate limits: a store that keeps failing (no
+//! disk space, no file descriptors) must not write the same line thousands of times a
+//! second.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -11,8 +17,9 @@ use tokio::sync::{mpsc, watch};
 
 use super::job::{JobSource, RenderSpec, Stage};
 use super::journal::JobRecord;
-use super::link::{MillCommand, StreamEvent};
+use super::link::{MillCommand, MillStatus, StreamEvent};
 use super::program::code_lines;
+use super::ratelimit::RateLimit;
 use super::resume::{resumed, LeadIn};
 use super::store::{DEPTH_EXR, JOB_NC, SHADED_PNG};
 use super::{bounds, planning, Daemon};
@@ -38,6 +45,9 @@ impl Stop {
     }
 }
 
+static STORE_ERRORS: RateLimit = RateLimit::per_second();
+static OUTCOME_ERRORS: RateLimit = RateLimit::per_second();
+
 /// Runs queued jobs until `shutdown` turns true.
 pub async fn run_queue(d: Arc<Daemon>, mut shutdown: watch::Receiver<bool>) {
     loop {
@@ -52,7 +62,7 @@ pub async fn run_queue(d: Arc<Daemon>, mut shutdown: watch::Receiver<bool>) {
                 continue;
             }
             Ok(None) => {}
-            Err(e) => tracing::error!("job store: {e}"),
+            Err(e) => crate::limited_error!(STORE_ERRORS, "job store: {e}"),
         }
         tokio::select! {
             _ = d.wait_for_work() => {}
@@ -81,7 +91,10 @@ async fn run_job(d: &Arc<Daemon>, id: u64, shutdown: &mut watch::Receiver<bool>)
         }
     };
     if let Err(e) = outcome {
-        tracing::error!("job {id}: could not record the outcome: {e}");
+        crate::limited_error!(
+            OUTCOME_ERRORS,
+            "job {id}: could not record the outcome: {e}"
+        );
     }
 }
 
@@ -209,6 +222,8 @@ async fn stages(d: &Arc<Daemon>, id: u64) -> Result<(), Stop> {
     d.with_store(move |s| s.total(id, total))
         .await
         .map_err(|e| Stop::failed(format!("journal: {e}")))?;
+    // Checked and ready: the job stays `checking` until the mill can take it.
+    wait_for_link(d).await?;
     stage(d, id, Stage::Streaming).await?;
     stream_stage(d, id, program).await
 }
@@ -339,6 +354,61 @@ async fn stream_stage(d: &Arc<Daemon>, id: u64, program: super::link::Program) -
                     line,
                 });
             }
+        }
+    }
+}
+
+/// Whether the link can take a program: connected and its first status report in (until
+/// then the state is still `Disconnected`).
+fn link_up(st: &MillStatus) -> bool {
+    st.connected && st.state != "Disconnected"
+}
+
+/// How often a wait for the link looks for an operator's abort.
+const ABORT_POLL: Duration = Duration::from_millis(100);
+
+/// Waits for the mill link to come up, at most `timing.link_wait`; an abort ends the wait.
+async fn wait_for_link(d: &Daemon) -> Result<(), Stop> {
+    let limit = d.settings.timing.link_wait;
+    let deadline = tokio::time::Instant::now() + limit;
+    let mut rx = d.link.status();
+    let mut told = false;
+    loop {
+        let st = rx.borrow_and_update().clone();
+        if link_up(&st) {
+            if told {
+                tracing::info!("mill link up: streaming");
+            }
+            return Ok(());
+        }
+        if d.take_abort() {
+            return Err(Stop {
+                stage: Stage::Aborted,
+                reason: "aborted by the operator".into(),
+                line: None,
+            });
+        }
+        let why = st.last_problem.unwrap_or_else(|| st.state.clone());
+        let now = tokio::time::Instant::now();
+        if now >= deadline {
+            return Err(Stop::failed(format!(
+                "no mill connected ({why}): the link did not come up within {} ms \
+                 (timing.link_wait_ms)",
+                limit.as_millis()
+            )));
+        }
+        if !told {
+            tracing::info!(
+                "waiting up to {} ms for the mill link ({why})",
+                limit.as_millis()
+            );
+            told = true;
+        }
+        let tick = (now + ABORT_POLL).min(deadline);
+        if let Ok(Err(_)) = tokio::time::timeout_at(tick, rx.changed()).await {
+            return Err(Stop::failed(format!(
+                "no mill connected ({why}): the link has ended"
+            )));
         }
     }
 }

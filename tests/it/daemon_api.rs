@@ -130,7 +130,8 @@ fn settings(root: &Path, tcp: bool) -> config::Settings {
     std::fs::create_dir_all(root.join("in")).unwrap();
     let mut text = String::from(
         "[serial]\nport = \"/dev/null\"\n[machine]\ntravel_mm = [200, 200, 100]\nsafe_z_mm = 5\n\
-         [storage]\ndata_dir = \"data\"\ninput_dirs = [\"in\"]\n[api]\nsocket = \"api.sock\"\n",
+         [storage]\ndata_dir = \"data\"\ninput_dirs = [\"in\"]\n[api]\nsocket = \"api.sock\"\n\
+         [timing]\nlink_wait_ms = 300\n",
     );
     if tcp {
         text.push_str(&format!(

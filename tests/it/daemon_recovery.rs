@@ -242,3 +242,23 @@ fn many_jobs_under_a_small_file_limit() {
     assert!(out.status.success(), "{text}");
     assert!(text.contains("1 passed"), "the child ran no test: {text}");
 }
+
+#[test]
+fn a_stop_holds_even_when_it_cannot_be_written() {
+    let dir = tempfile::tempdir().unwrap();
+    let nc = gcode(dir.path(), 100);
+    let data = dir.path().join("data");
+    let (mut store, a, _) = streaming_and_queued(&data, &nc);
+    // queue.json cannot be replaced (a directory in its place): the write fails.
+    std::fs::remove_file(data.join("queue.json")).unwrap();
+    std::fs::create_dir(data.join("queue.json")).unwrap();
+    assert!(store
+        .stage(a, Stage::Failed, Some("watchdog".into()), None)
+        .is_err());
+    assert!(store.stopped().is_some());
+    assert_eq!(
+        store.next_runnable(),
+        None,
+        "the runner would pick a job again"
+    );
+}

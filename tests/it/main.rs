@@ -9,6 +9,7 @@ mod daemon_config;
 mod daemon_demo;
 mod daemon_jobs;
 mod daemon_journal;
+mod daemon_link;
 mod daemon_recovery;
 mod daemon_serial;
 mod daemon_sim;

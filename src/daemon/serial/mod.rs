@@ -6,6 +6,10 @@
 //! request outstanding. No status for `dead_after_polls` intervals, end of file or an I/O
 //! error means the link is dead: the task reconnects. A banner nobody asked for means the
 //! board reset.
+//!
+//! An alarm met while connecting (a reset while the mill was still moving raises ALARM:3,
+//! as when the daemon restarts mid-job) is kept as the status's `last_problem` and logged,
+//! so the operator learns why the mill is locked.
 
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -61,6 +65,7 @@ impl SerialLink {
             streaming: streaming.clone(),
             parser: MessageParser::new(),
             planner_blocks: DEFAULT_PLANNER_BLOCKS,
+            at_connect: None,
         };
         tokio::spawn(task.run());
         SerialLink {
@@ -175,6 +180,8 @@ struct Task {
     parser: MessageParser,
     /// Planner blocks, from `[OPT:]`.
     planner_blocks: u16,
+    /// Why the mill was in alarm when the connection was set up, if it was.
+    at_connect: Option<String>,
 }
 
 enum Got {
@@ -323,6 +330,7 @@ impl Task {
 
     /// Resets the board, waits for the banner, reads `$I` and `$$`; returns the RX size.
     async fn setup(&mut self, r: &mut Reader, w: &mut Writer) -> Result<usize, String> {
+        self.at_connect = None;
         write(w, &[Realtime::SoftReset.byte()]).await?;
         let deadline = Instant::now() + self.timing.banner_timeout;
         loop {
@@ -331,7 +339,7 @@ impl Task {
                     tracing::info!("mill: Grbl {version}");
                     break;
                 }
-                Some(_) => {}
+                Some(m) => self.note_at_connect(&m),
                 None => {
                     return Err(format!(
                         "no Grbl banner within {} ms of a reset",
@@ -346,6 +354,10 @@ impl Task {
             if let Message::Banner { .. } = m {
                 tracing::debug!("mill: a second banner (reset on open)");
             }
+            self.note_at_connect(&m);
+        }
+        if let Some(p) = &self.at_connect {
+            tracing::warn!("mill in alarm at connect: {p}");
         }
         let mut rx = isomill_protocol::streamer::DEFAULT_RX_BUFFER;
         for m in self.query(r, w, b"$I\n").await? {
@@ -407,6 +419,23 @@ impl Task {
         });
     }
 
+    /// Keeps what says the mill is in alarm while connecting: the alarm itself, or GRBL's
+    /// request to unlock (after a reset, a locked mill says only that).
+    fn note_at_connect(&mut self, m: &Message) {
+        match m {
+            Message::Alarm(c) => {
+                self.at_connect = Some(format!("{} at connect", alarm_text(*c)));
+            }
+            Message::Feedback(t) if t.contains("to unlock") && self.at_connect.is_none() => {
+                self.at_connect = Some(format!(
+                    "the mill is in Alarm at connect ([MSG:{t}]): an alarm raised before \
+                     this connection"
+                ));
+            }
+            _ => {}
+        }
+    }
+
     fn problem(&self, p: String) {
         self.status.send_modify(|s| s.last_problem = Some(p));
     }
@@ -417,9 +446,10 @@ impl Task {
         let mut missed = 0u32;
         let mut outstanding = false;
         let mut next_poll = Instant::now();
+        let at_connect = self.at_connect.clone();
         self.status.send_modify(|s| {
             s.connected = true;
-            s.last_problem = None;
+            s.last_problem = at_connect;
         });
         loop {
             if Instant::now() >= next_poll {
