@@ -262,3 +262,52 @@ fn a_stop_holds_even_when_it_cannot_be_written() {
         "the runner would pick a job again"
     );
 }
+
+#[test]
+fn the_daemon_lists_a_damaged_job_and_keeps_the_queue_stopped() {
+    use isomill::daemon::api::Request;
+    use isomill::daemon::link::NoMill;
+    use std::sync::Arc;
+
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path();
+    std::fs::create_dir_all(root.join("in")).unwrap();
+    let nc = gcode(&root.join("in"), 100);
+    let data = root.join("data");
+    let (store, a, b) = streaming_and_queued(&data, &nc);
+    let jpath = store.job_dir(a).join(JOURNAL_FILE);
+    std::mem::forget(store);
+    let text = std::fs::read_to_string(&jpath).unwrap();
+    let mut lines: Vec<&str> = text.lines().collect();
+    lines[1] = "{garbage";
+    std::fs::write(&jpath, lines.join("\n") + "\n").unwrap();
+
+    let settings = isomill::daemon::config::parse(
+        "[serial]\nport = \"/dev/null\"\n[machine]\ntravel_mm = [200, 200, 100]\nsafe_z_mm = 5\n\
+         [storage]\ndata_dir = \"data\"\ninput_dirs = [\"in\"]\n[api]\nsocket = \"api.sock\"\n",
+        Path::new("isomill.toml"),
+        root,
+    )
+    .unwrap();
+    let d = super::common::ServedDaemon::start(settings, || Arc::new(NoMill::new("test")));
+    let mut c = d.client();
+    let st = c.request(&Request::Status).unwrap();
+    let why = st["status"]["queue_stopped"].as_str().unwrap_or_default();
+    assert!(
+        why.contains(&format!("job {a}")) && why.contains("unreadable"),
+        "{st}"
+    );
+    assert!(st["status"]["active"].is_null(), "{st}");
+    let reply = c.request(&Request::Jobs).unwrap();
+    assert_eq!(reply["unreadable"][0]["id"], a, "{reply}");
+    assert!(
+        reply["unreadable"][0]["reason"]
+            .as_str()
+            .unwrap()
+            .contains("line 2"),
+        "{reply}"
+    );
+    assert_eq!(reply["jobs"][0]["id"], b, "{reply}");
+    assert_eq!(reply["jobs"][0]["stage"], "queued", "{reply}");
+    d.stop();
+}

@@ -19,5 +19,6 @@ mod phantom;
 mod render;
 mod render_cli;
 mod shade;
+mod soak;
 mod toolpath;
 mod volume_io;
