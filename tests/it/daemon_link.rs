@@ -158,14 +158,15 @@ fn connect_retry(socket: &Path) -> Client {
 fn a_restart_mid_move_reports_the_alarm_it_finds() {
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path();
-    // Real time and slow moves: the mill's buffer holds many seconds of motion.
+    // Real time and slow moves: the mill's buffer holds half a minute of motion, so a slow
+    // restart on a busy machine still finds it moving.
     let _sim = spawn_sim(sim_config(root, 1.0));
     std::fs::create_dir_all(root.join("in")).unwrap();
     let config = root.join("isomill.toml");
     std::fs::write(&config, config_text(root, "")).unwrap();
     let mut text = String::from("G21 G90 G94\nG0 Z-2\n");
     for i in 0..40 {
-        text.push_str(&format!("G1 X-{} F300\n", 2 + i * 2));
+        text.push_str(&format!("G1 X-{} F100\n", 4 + i * 4));
     }
     let nc = root.join("in/job.nc");
     std::fs::write(&nc, text).unwrap();
@@ -190,9 +191,12 @@ fn a_restart_mid_move_reports_the_alarm_it_finds() {
     let st = c.request(&Request::Status).unwrap();
     let mill = &st["status"]["mill"];
     assert_eq!(mill["state"], "Alarm", "{st}");
+    // The ALARM:3 line itself when it came through, GRBL's unlock request otherwise.
     let problem = mill["last_problem"].as_str().unwrap_or_default();
     assert!(
-        problem.contains("ALARM:3") && problem.contains("Reset while moving"),
+        problem.contains("at connect")
+            && problem.contains("ALARM:3")
+            && problem.contains("Reset while moving"),
         "{st}"
     );
     let jobs: Vec<JobRecord> =

@@ -426,10 +426,14 @@ impl Task {
             Message::Alarm(c) => {
                 self.at_connect = Some(format!("{} at connect", alarm_text(*c)));
             }
+            // GRBL repeats no code after a reset, and a port opened mid-motion may lose the
+            // ALARM line itself: name the usual cause with the table's text.
             Message::Feedback(t) if t.contains("to unlock") && self.at_connect.is_none() => {
                 self.at_connect = Some(format!(
-                    "the mill is in Alarm at connect ([MSG:{t}]): an alarm raised before \
-                     this connection"
+                    "the mill is in Alarm at connect ([MSG:{t}]), from before this \
+                     connection; if it was moving when the link was reset (a daemon restart \
+                     mid-job) that is {}",
+                    alarm_text(AlarmCode::AbortDuringCycle as u8)
                 ));
             }
             _ => {}
