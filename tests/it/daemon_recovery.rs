@@ -222,6 +222,7 @@ fn many_jobs_child() {
     assert_eq!(store.next_runnable(), Some(queued));
     store.stage(queued, Stage::Checking, None, None).unwrap();
     let fds = open_fds();
+    eprintln!("{fds} files open with 1101 jobs in the store");
     assert!(fds < 16, "{fds} files open with 1101 jobs in the store");
 }
 
