@@ -1,5 +1,6 @@
 //! Fault soak, run by hand: `ISOMILL_SOAK_SECS=300 cargo test --test it soak -- --ignored
-//! --nocapture` (seed: `ISOMILL_SOAK_SEED`, default 1).
+//! --nocapture` (seed: `ISOMILL_SOAK_SEED`, default 1; `ISOMILL_SOAK_FAULTS` replaces the
+//! random choice of the mill's byte faults, e.g. `corrupt-tx=0.0005`).
 //!
 //! Cycles, at seeded random moments: SIGKILL of the daemon (a child `isomill serve`), the
 //! simulated mill going away (its port closes) and coming back with byte faults both ways,
@@ -215,8 +216,16 @@ fn fault_soak() {
     let mut submitted = 0usize;
     let (mut kills, mut sim_losses, mut worst) = (0u32, 0u32, 0.0f64);
     let mut outcomes = std::collections::BTreeMap::<String, u32>::new();
+    let fixed = std::env::var("ISOMILL_SOAK_FAULTS").ok();
     let faults = |rng: &mut Pcg64| -> String {
         let s = rng.random_range(1..1_000_000u64);
+        if let Some(f) = &fixed {
+            return if f.is_empty() {
+                String::new()
+            } else {
+                format!("{f},seed={s}")
+            };
+        }
         match rng.random_range(0..4) {
             0 => String::new(),
             1 => format!("drop-rx=0.0002,seed={s}"),
@@ -224,7 +233,8 @@ fn fault_soak() {
             _ => format!("corrupt-rx=0.0003,drop-tx=0.0003,seed={s}"),
         }
     };
-    let mut sim = spawn_sim(root, 20.0, &faults(&mut rng));
+    let mut spec = faults(&mut rng);
+    let mut sim = spawn_sim(root, 20.0, &spec);
     let mut daemon = serve(&config, &log);
     let mut c = connect(&socket);
     while start.elapsed().as_secs_f64() < secs {
@@ -265,7 +275,8 @@ fn fault_soak() {
                 sim.stop().unwrap();
                 sim_losses += 1;
                 std::thread::sleep(Duration::from_millis(rng.random_range(0..500)));
-                sim = spawn_sim(root, 20.0, &faults(&mut rng));
+                spec = faults(&mut rng);
+                sim = spawn_sim(root, 20.0, &spec);
             }
             _ => {}
         }
@@ -281,7 +292,17 @@ fn fault_soak() {
         let cut = sim.stock().unwrap();
         let g = gouge(&cut, &reference);
         worst = worst.max(g);
-        assert!(g <= bound, "gouged {g:.3} mm below an uninterrupted run");
+        if g > bound {
+            let listed = jobs(&mut c);
+            for j in listed.iter().rev().take(6) {
+                eprintln!(
+                    "soak: job {} {} from {} acked {} executed {}: {:?}",
+                    j.id, j.stage, j.from_line, j.acked_line, j.executed_line, j.reason
+                );
+            }
+            eprintln!("soak: mill faults `{spec}`: {:?}", sim.fault_log());
+            panic!("gouged {g:.3} mm below an uninterrupted run");
+        }
     }
     let listed = jobs(&mut c);
     for j in &listed {
