@@ -89,36 +89,39 @@ pub fn log_limiter() -> &'static RateLimiter {
     L.get_or_init(|| RateLimiter::new(LOG_BURST, LOG_WINDOW))
 }
 
-/// `tracing::warn!` through [`log_limiter`] under `key`; says how many were left out.
+/// A `tracing` event at `$level` through [`log_limiter`] under `$key`; the first line let
+/// through after others were left out says how many.
 #[macro_export]
-macro_rules! warn_limited {
-    ($key:expr, $($arg:tt)+) => {
+macro_rules! log_limited {
+    ($level:ident, $key:expr, $($arg:tt)+) => {
         match $crate::daemon::ratelimit::log_limiter().check($key) {
             $crate::daemon::ratelimit::Verdict::Write { suppressed: 0 } => {
-                tracing::warn!($($arg)+)
+                tracing::$level!($($arg)+)
             }
             $crate::daemon::ratelimit::Verdict::Write { suppressed } => {
-                tracing::warn!("{} ({suppressed} more like it left out)", format_args!($($arg)+))
+                tracing::$level!("{} ({suppressed} more like it left out)", format_args!($($arg)+))
             }
             $crate::daemon::ratelimit::Verdict::Drop => {}
         }
     };
 }
 
+/// `tracing::error!` through [`log_limiter`] under `key`.
+#[macro_export]
+macro_rules! error_limited {
+    ($key:expr, $($arg:tt)+) => { $crate::log_limited!(error, $key, $($arg)+) };
+}
+
+/// `tracing::warn!` through [`log_limiter`] under `key`.
+#[macro_export]
+macro_rules! warn_limited {
+    ($key:expr, $($arg:tt)+) => { $crate::log_limited!(warn, $key, $($arg)+) };
+}
+
 /// `tracing::info!` through [`log_limiter`] under `key`.
 #[macro_export]
 macro_rules! info_limited {
-    ($key:expr, $($arg:tt)+) => {
-        match $crate::daemon::ratelimit::log_limiter().check($key) {
-            $crate::daemon::ratelimit::Verdict::Write { suppressed: 0 } => {
-                tracing::info!($($arg)+)
-            }
-            $crate::daemon::ratelimit::Verdict::Write { suppressed } => {
-                tracing::info!("{} ({suppressed} more like it left out)", format_args!($($arg)+))
-            }
-            $crate::daemon::ratelimit::Verdict::Drop => {}
-        }
-    };
+    ($key:expr, $($arg:tt)+) => { $crate::log_limited!(info, $key, $($arg)+) };
 }
 
 #[cfg(test)]
