@@ -34,7 +34,7 @@ fn spawn_sim(cfg: SimConfig) -> SimHandle {
 
 fn config_text(root: &Path, timing: &str) -> String {
     format!(
-        "[serial]\nport = \"{}\"\n[machine]\ntravel_mm = [200, 200, 200]\nsafe_z_mm = 5\n\
+        "[serial]\nport = \"{}\"\n[machine]\ntravel_mm = [200, 200, 200]\nsafe_z_mm = 5\nrequire_soft_limits = false\n\
          [storage]\ndata_dir = \"data\"\ninput_dirs = [\"in\"]\n[api]\nsocket = \"api.sock\"\n\
          [timing]\nstatus_poll_ms = 20\nreconnect_min_ms = 50\nreconnect_max_ms = 200\n{timing}\n",
         root.join("mill").display()

@@ -185,7 +185,7 @@ fn fault_soak() {
     std::fs::write(
         &config,
         format!(
-            "[serial]\nport = \"{}\"\n[machine]\ntravel_mm = [200, 200, 200]\nsafe_z_mm = 5\n\
+            "[serial]\nport = \"{}\"\n[machine]\ntravel_mm = [200, 200, 200]\nsafe_z_mm = 5\nrequire_soft_limits = false\n\
              [storage]\ndata_dir = \"data\"\ninput_dirs = [\"in\"]\n[api]\nsocket = \"api.sock\"\n\
              [timing]\nstatus_poll_ms = 20\nwatchdog_ms = 3000\nreconnect_min_ms = 50\n\
              reconnect_max_ms = 200\nlink_wait_ms = 5000\n",
