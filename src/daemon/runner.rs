@@ -191,6 +191,8 @@ async fn stages(d: &Arc<Daemon>, id: u64) -> Result<(), Stop> {
         }
     }
     stage(d, id, Stage::Checking).await?;
+    // The job stays `checking` until the mill can take it: the check needs the mill's setup.
+    wait_for_link(d).await?;
     let setup = mill_setup(d).await?;
     let journalled = setup.clone();
     d.with_store(move |s| s.mill_setup(id, journalled))
@@ -261,8 +263,6 @@ async fn stages(d: &Arc<Daemon>, id: u64) -> Result<(), Stop> {
     d.with_store(move |s| s.total(id, total))
         .await
         .map_err(|e| Stop::failed(format!("journal: {e}")))?;
-    // Checked and ready: the job stays `checking` until the mill can take it.
-    wait_for_link(d).await?;
     stage(d, id, Stage::Streaming).await?;
     stream_stage(d, id, program).await
 }
