@@ -62,6 +62,10 @@ pub const BARRIER: &[u8] = b"G4P0\n";
 /// Status poll period once every line is answered and only the mill's Idle is awaited.
 pub const COMPLETION_POLL: Duration = Duration::from_millis(10);
 
+/// Status poll period of an abort waiting for the mill to stop when no status interval is
+/// configured.
+pub const ABORT_POLL: Duration = Duration::from_millis(50);
+
 /// How lines are paced.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum StreamMode {
@@ -314,11 +318,20 @@ impl Streamer {
 
     /// Sends `?` when the status interval has passed.
     pub fn handle_timeout(&mut self, now: Duration) {
-        if let (Some(t), Some(interval)) = (self.poll_timeout(), self.cfg.status_interval) {
+        if let (Some(t), Some(interval)) = (self.poll_timeout(), self.poll_interval()) {
             if now >= t {
                 self.queue_realtime(Realtime::StatusQuery);
                 self.next_status = Some(now + interval);
             }
+        }
+    }
+
+    /// The status poll period now: an abort polls even when polling is off, or it would
+    /// never see the mill stop.
+    fn poll_interval(&self) -> Option<Duration> {
+        match self.phase {
+            Phase::Aborting { .. } => Some(self.cfg.status_interval.unwrap_or(ABORT_POLL)),
+            _ => self.cfg.status_interval,
         }
     }
 
@@ -436,7 +449,10 @@ impl Streamer {
                 if stopped {
                     self.reset_now();
                 } else {
-                    self.queue_realtime(Realtime::StatusQuery);
+                    // The next `?` at the poll period, not at once: asked back to back, the
+                    // queries fill the link while the mill decelerates.
+                    let due = now + self.poll_interval().unwrap_or(ABORT_POLL);
+                    self.next_status = Some(self.next_status.map_or(due, |t| t.min(due)));
                 }
             }
             _ => {}
@@ -596,5 +612,67 @@ mod completion_tests {
         assert_eq!(s.poll_timeout(), Some(ms(7) + COMPLETION_POLL + ms(200)));
         s.handle_bytes(&report(MachineState::Idle), ms(20));
         assert!(std::iter::from_fn(|| s.poll_event()).any(|e| e == Event::ProgramComplete));
+    }
+}
+
+#[cfg(test)]
+mod abort_poll_tests {
+    use super::*;
+    use crate::status::StatusReport;
+
+    /// A mill that answers every `?` a millisecond later and needs `stop_ms` to decelerate
+    /// after the feed hold; returns how many `?` it received between the abort and the reset.
+    fn queries_during_abort(interval: Option<Duration>, stop_ms: u64) -> u32 {
+        let ms = Duration::from_millis;
+        let program = Program::from_text("G1X100F100\nG1X0\n").unwrap();
+        let cfg = StreamerConfig {
+            status_interval: interval,
+            ..StreamerConfig::default()
+        };
+        let mut s = Streamer::new(program, cfg).unwrap();
+        s.start(ms(0));
+        while s.poll_transmit().is_some() {}
+        s.handle_bytes(b"ok\r\nok\r\n", ms(0));
+        let _ = s.abort();
+        let mut queries = 0;
+        let mut answers: VecDeque<Duration> = VecDeque::new();
+        for t in 0..10 * stop_ms {
+            let now = ms(t);
+            s.handle_timeout(now);
+            while let Some(bytes) = s.poll_transmit() {
+                if bytes.contains(&Realtime::SoftReset.byte()) {
+                    return queries;
+                }
+                for b in bytes {
+                    if b == b'?' {
+                        queries += 1;
+                        answers.push_back(now + ms(1));
+                    }
+                }
+            }
+            while answers.front().is_some_and(|&a| a <= now) {
+                answers.pop_front();
+                let state = if t < stop_ms {
+                    MachineState::Hold(1)
+                } else {
+                    MachineState::Hold(0)
+                };
+                let r = Message::Status(StatusReport::new(state, [0.0; 3])).to_wire();
+                s.handle_bytes(&r, now);
+            }
+        }
+        panic!("the abort never reset the mill");
+    }
+
+    #[test]
+    fn an_abort_polls_at_the_status_interval_not_back_to_back() {
+        // One second of deceleration at a 200 ms interval: the `?` of the abort itself, one
+        // per interval, and at most one more for the report that shows Hold:0.
+        let n = queries_during_abort(Some(Duration::from_millis(200)), 1000);
+        assert!((2..=1000 / 200 + 2).contains(&n), "{n} status queries");
+        // Without a status interval the abort still polls, on its own short timer.
+        let n = queries_during_abort(None, 1000);
+        let most = (1000 / ABORT_POLL.as_millis()) as u32 + 2;
+        assert!((2..=most).contains(&n), "{n} status queries");
     }
 }

@@ -358,6 +358,9 @@ fn abort_holds_then_resets_and_reports() {
     assert_eq!(s.poll_transmit(), Some(b"!?".to_vec()));
     s.handle_bytes(b"ok\r\n", T0);
     s.handle_bytes(&status(MachineState::Hold(1)), T0);
+    // Still decelerating: the next `?` waits for the status interval.
+    assert_eq!(s.poll_transmit(), None);
+    s.handle_timeout(T0 + Duration::from_millis(200));
     assert_eq!(s.poll_transmit(), Some(b"?".to_vec()));
     s.handle_bytes(&status(MachineState::Hold(0)), T0);
     assert_eq!(s.poll_transmit(), Some(vec![0x18]));
