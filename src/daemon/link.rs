@@ -6,7 +6,9 @@
 
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
-use tokio::sync::{mpsc, watch};
+use tokio::sync::{mpsc, oneshot, watch};
+
+use super::position::PositionTrust;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MillStatus {
@@ -50,6 +52,25 @@ pub enum MillCommand {
     Unlock,
     /// Change the feed override by this many percent points.
     FeedOverride(i32),
+}
+
+/// Machine setup between jobs: refused while a job streams or is held.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SetupOp {
+    /// The homing cycle, `$H` (GRBL refuses it with error:5 unless `$22` enables homing).
+    Home,
+    /// G54 work zero at the present position on the axes set, `G10 L20 P1`.
+    Zero { x: bool, y: bool, z: bool },
+}
+
+/// What a setup operation did: the G54 offset read with `$#` before and after it, and the
+/// machine position after it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SetupDone {
+    pub g54_before: Option<[f64; 3]>,
+    pub g54_after: Option<[f64; 3]>,
+    pub mpos: Option<[f64; 3]>,
 }
 
 /// A program ready to stream: `(line number in job.nc, text)`, blank and comment-only lines
@@ -107,6 +128,21 @@ pub trait MillLink: Send + Sync + 'static {
         program: Program,
         events: mpsc::Sender<StreamEvent>,
     ) -> Result<(), LinkError>;
+
+    /// Whether the machine position can be trusted (see [`super::position`]). A link that
+    /// cannot tell keeps one epoch for ever.
+    fn position_trust(&self) -> PositionTrust {
+        PositionTrust::default()
+    }
+
+    /// Homes or sets work zero; the answer comes once the mill has answered.
+    fn setup(&self, op: SetupOp) -> oneshot::Receiver<Result<SetupDone, LinkError>> {
+        let (tx, rx) = oneshot::channel();
+        let _ = tx.send(Err(LinkError::Refused(format!(
+            "this mill link cannot do {op:?}"
+        ))));
+        rx
+    }
 }
 
 /// No mill: every command is refused with the reason the link is down.
@@ -139,5 +175,11 @@ impl MillLink for NoMill {
         _events: mpsc::Sender<StreamEvent>,
     ) -> Result<(), LinkError> {
         Err(LinkError::NotConnected(Some(self.reason.clone())))
+    }
+
+    fn setup(&self, _op: SetupOp) -> oneshot::Receiver<Result<SetupDone, LinkError>> {
+        let (tx, rx) = oneshot::channel();
+        let _ = tx.send(Err(LinkError::NotConnected(Some(self.reason.clone()))));
+        rx
     }
 }

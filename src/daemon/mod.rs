@@ -15,6 +15,7 @@ pub mod link;
 pub mod lock;
 pub mod paths;
 pub mod planning;
+pub mod position;
 pub mod program;
 pub mod resume;
 pub mod runner;

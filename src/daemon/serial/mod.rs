@@ -6,22 +6,36 @@
 //! request outstanding. No status for `dead_after_polls` intervals, end of file or an I/O
 //! error means the link is dead: the task reconnects. A banner nobody asked for means the
 //! board reset.
+//!
+//! The task's one [`MessageParser`] frames every byte of a connection: setup, the idle loop
+//! and the streamer all take messages from it, so a line that arrives half before and half
+//! after a stream starts or ends is still one line. Each event after which the machine
+//! position may be wrong (a new connection, a reset nobody asked for, an alarm that loses
+//! the position) starts a new position epoch ([`super::position`]); homing and setting work
+//! zero ([`SetupOp`]) mark the position as set again.
 
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 use isomill_protocol::{
     AlarmCode, GrblError, MachineState, Message, MessageParser, Position, Realtime, StatusReport,
 };
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
-use tokio::sync::{mpsc, watch};
+use tokio::sync::{mpsc, oneshot, watch};
 use tokio::time::Instant;
 
+#[cfg(test)]
+mod handover_tests;
+mod setup_ops;
 mod stream;
 
 use super::config::{MachineSettings, SerialSettings, Timing};
-use super::link::{LinkError, MillCommand, MillLink, MillStatus, Program, StreamEvent};
+use super::journal::now_ms;
+use super::link::{
+    LinkError, MillCommand, MillLink, MillStatus, Program, SetupDone, SetupOp, StreamEvent,
+};
+use super::position::PositionTrust;
 
 /// GRBL 1.1h's planner on an Uno, until `[OPT:]` says otherwise.
 const DEFAULT_PLANNER_BLOCKS: u16 = 15;
@@ -38,12 +52,22 @@ enum Ctl {
         program: Program,
         events: mpsc::Sender<StreamEvent>,
     },
+    Setup {
+        op: SetupOp,
+        reply: oneshot::Sender<Result<SetupDone, LinkError>>,
+    },
 }
 
 pub struct SerialLink {
     ctl: mpsc::UnboundedSender<Ctl>,
     status: watch::Receiver<MillStatus>,
     streaming: Arc<AtomicBool>,
+    trust: Arc<Mutex<PositionTrust>>,
+}
+
+/// The position epoch a link starts at: epochs of an earlier daemon never come back.
+fn first_epoch() -> u64 {
+    now_ms().saturating_mul(1000)
 }
 
 impl SerialLink {
@@ -52,21 +76,27 @@ impl SerialLink {
         let (ctl, rx) = mpsc::unbounded_channel();
         let (tx, status) = watch::channel(MillStatus::disconnected(Some("connecting".into())));
         let streaming = Arc::new(AtomicBool::new(false));
-        let task = Task {
+        let trust = Arc::new(Mutex::new(PositionTrust {
+            epoch: first_epoch(),
+            lost: Some("the daemon started".into()),
+            set_by: None,
+            set_at_ms: None,
+        }));
+        let task = Task::new(
             serial,
             machine,
             timing,
-            ctl: rx,
-            status: tx,
-            streaming: streaming.clone(),
-            parser: MessageParser::new(),
-            planner_blocks: DEFAULT_PLANNER_BLOCKS,
-        };
+            rx,
+            tx,
+            streaming.clone(),
+            trust.clone(),
+        );
         tokio::spawn(task.run());
         SerialLink {
             ctl,
             status,
             streaming,
+            trust,
         }
     }
 }
@@ -112,6 +142,41 @@ impl MillLink for SerialLink {
             .send(Ctl::Stream { program, events })
             .map_err(|_| LinkError::NotConnected(Some("link task ended".into())))
     }
+
+    fn position_trust(&self) -> PositionTrust {
+        lock_trust(&self.trust).clone()
+    }
+
+    fn setup(&self, op: SetupOp) -> oneshot::Receiver<Result<SetupDone, LinkError>> {
+        let (tx, rx) = oneshot::channel();
+        let st = self.status.borrow().clone();
+        let refusal = if !st.connected {
+            Some(LinkError::NotConnected(st.last_problem))
+        } else if self.streaming.load(Ordering::SeqCst) {
+            Some(LinkError::Busy("a program is streaming".into()))
+        } else {
+            setup_ops::refusal(op, &st.state)
+        };
+        match refusal {
+            Some(e) => {
+                let _ = tx.send(Err(e));
+            }
+            None => {
+                if let Err(mpsc::error::SendError(Ctl::Setup { reply, .. })) =
+                    self.ctl.send(Ctl::Setup { op, reply: tx })
+                {
+                    let _ =
+                        reply.send(Err(LinkError::NotConnected(Some("link task ended".into()))));
+                }
+            }
+        }
+        rx
+    }
+}
+
+/// The trust state, even if a panic poisoned its lock (it is plain data, always whole).
+fn lock_trust(t: &Mutex<PositionTrust>) -> std::sync::MutexGuard<'_, PositionTrust> {
+    t.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 fn state_name(s: &MachineState) -> String {
@@ -172,9 +237,11 @@ struct Task {
     ctl: mpsc::UnboundedReceiver<Ctl>,
     status: watch::Sender<MillStatus>,
     streaming: Arc<AtomicBool>,
+    /// The one reader of the mill's bytes for the whole connection.
     parser: MessageParser,
     /// Planner blocks, from `[OPT:]`.
     planner_blocks: u16,
+    trust: Arc<Mutex<PositionTrust>>,
 }
 
 enum Got {
@@ -184,6 +251,52 @@ enum Got {
 }
 
 impl Task {
+    fn new(
+        serial: SerialSettings,
+        machine: MachineSettings,
+        timing: Timing,
+        ctl: mpsc::UnboundedReceiver<Ctl>,
+        status: watch::Sender<MillStatus>,
+        streaming: Arc<AtomicBool>,
+        trust: Arc<Mutex<PositionTrust>>,
+    ) -> Task {
+        Task {
+            serial,
+            machine,
+            timing,
+            ctl,
+            status,
+            streaming,
+            parser: MessageParser::new(),
+            planner_blocks: DEFAULT_PLANNER_BLOCKS,
+            trust,
+        }
+    }
+
+    /// The machine position may be wrong from now on.
+    fn position_lost(&self, why: String) {
+        tracing::warn!("mill position may be lost: {why}");
+        let mut t = lock_trust(&self.trust);
+        t.epoch += 1;
+        t.lost = Some(why);
+        t.set_by = None;
+        t.set_at_ms = None;
+    }
+
+    /// The operator set the position again (homed, or set work zero).
+    fn position_set(&self, how: String) {
+        let mut t = lock_trust(&self.trust);
+        t.set_by = Some(how);
+        t.set_at_ms = Some(now_ms());
+    }
+
+    /// An alarm that GRBL says loses the machine position starts a new epoch.
+    fn alarm_seen(&self, code: u8) {
+        if AlarmCode::from_code(code).is_none_or(AlarmCode::position_lost) {
+            self.position_lost(alarm_text(code));
+        }
+    }
+
     async fn run(mut self) {
         let mut backoff = self.timing.reconnect_min;
         loop {
@@ -220,17 +333,30 @@ impl Task {
     }
 
     fn refuse(&self, c: Ctl, problem: &str) {
-        if let Ctl::Stream { events, .. } = c {
-            self.streaming.store(false, Ordering::SeqCst);
-            let _ = events.try_send(StreamEvent::Failed {
-                line: None,
-                reason: format!("no mill connected ({problem})"),
-            });
+        match c {
+            Ctl::Stream { events, .. } => {
+                self.streaming.store(false, Ordering::SeqCst);
+                let _ = events.try_send(StreamEvent::Failed {
+                    line: None,
+                    reason: format!("no mill connected ({problem})"),
+                });
+            }
+            Ctl::Setup { reply, .. } => {
+                let _ = reply.send(Err(LinkError::NotConnected(Some(problem.to_string()))));
+            }
+            Ctl::Command(_) => {}
         }
     }
 
-    /// Reads until one message arrives, a control message, or `deadline`.
-    async fn next(&mut self, r: &mut Reader, deadline: Instant) -> Result<Got, String> {
+    /// The next message from the connection's parser, reading more bytes as needed, until
+    /// `deadline`. With `ctl`, a control message ends the wait too; bytes already arrived
+    /// are read first, so a command never overtakes what the mill has said.
+    async fn read_msg(
+        &mut self,
+        r: &mut Reader,
+        deadline: Instant,
+        ctl: bool,
+    ) -> Result<Got, String> {
         let mut buf = [0u8; 512];
         loop {
             match self.parser.next() {
@@ -242,14 +368,32 @@ impl Task {
                 }
             }
             tokio::select! {
+                biased;
                 n = r.read(&mut buf) => match n {
                     Ok(0) => return Err("the port closed (end of file)".into()),
                     Ok(n) => self.parser.push(&buf[..n]),
                     Err(e) => return Err(format!("read: {e}")),
                 },
-                c = self.ctl.recv() => return Ok(Got::Ctl(c)),
+                c = self.ctl.recv(), if ctl => return Ok(Got::Ctl(c)),
                 _ = tokio::time::sleep_until(deadline) => return Ok(Got::Timeout),
             }
+        }
+    }
+
+    /// Reads until one message arrives, a control message, or `deadline`.
+    async fn next(&mut self, r: &mut Reader, deadline: Instant) -> Result<Got, String> {
+        self.read_msg(r, deadline, true).await
+    }
+
+    /// Like `next` but leaves control messages queued for later (setup only).
+    async fn next_msg(
+        &mut self,
+        r: &mut Reader,
+        deadline: Instant,
+    ) -> Result<Option<Message>, String> {
+        match self.read_msg(r, deadline, false).await? {
+            Got::Msg(m) => Ok(Some(m)),
+            _ => Ok(None),
         }
     }
 
@@ -285,36 +429,12 @@ impl Task {
         }
     }
 
-    /// Like `next` but leaves control messages queued for later (setup only).
-    async fn next_msg(
-        &mut self,
-        r: &mut Reader,
-        deadline: Instant,
-    ) -> Result<Option<Message>, String> {
-        let mut buf = [0u8; 512];
-        loop {
-            match self.parser.next() {
-                Ok(Some(m)) => return Ok(Some(m)),
-                Ok(None) => {}
-                Err(e) => {
-                    tracing::warn!("mill sent garbage: {e}");
-                    continue;
-                }
-            }
-            tokio::select! {
-                n = r.read(&mut buf) => match n {
-                    Ok(0) => return Err("the port closed (end of file)".into()),
-                    Ok(n) => self.parser.push(&buf[..n]),
-                    Err(e) => return Err(format!("read: {e}")),
-                },
-                _ = tokio::time::sleep_until(deadline) => return Ok(None),
-            }
-        }
-    }
-
     /// One connection; `None` when the daemon is going away, else why the link ended.
     async fn session(&mut self, mut r: Reader, mut w: Writer) -> Option<String> {
         self.parser.clear();
+        // What happened to the board while no link was open is unknown, and opening the port
+        // may reset it (DTR) as the setup's reset may not keep a moving axis in place.
+        self.position_lost("the link to the mill was (re)opened and the board reset".into());
         match self.setup(&mut r, &mut w).await {
             Ok(rx) => self.idle(&mut r, &mut w, rx).await,
             Err(e) => Some(e),
@@ -448,12 +568,24 @@ impl Task {
                     }
                     Message::Banner { .. } => {
                         self.problem("the mill reset by itself".into());
-                        tracing::warn!("mill reset (spontaneous banner)");
+                        self.position_lost("the mill reset by itself (a banner)".into());
                     }
-                    Message::Alarm(c) => self.problem(alarm_text(c)),
+                    Message::Alarm(c) => {
+                        self.problem(alarm_text(c));
+                        self.alarm_seen(c);
+                    }
                     Message::Error(c) => self.problem(error_text(c)),
                     _ => {}
                 },
+                Ok(Got::Ctl(Some(Ctl::Setup { op, reply }))) => {
+                    let (done, link) = self.setup_op(r, w, op).await;
+                    let _ = reply.send(done);
+                    outstanding = false;
+                    next_poll = Instant::now();
+                    if let Some(e) = link {
+                        return Some(e);
+                    }
+                }
                 Ok(Got::Ctl(Some(Ctl::Command(c)))) => {
                     let bytes: Vec<u8> = match c {
                         MillCommand::Hold => vec![Realtime::FeedHold.byte()],

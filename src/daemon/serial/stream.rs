@@ -1,6 +1,10 @@
 //! Streaming one program through the protocol crate's streamer, and what its events mean
 //! for the job: `error:N` holds, waits for the mill to stop and resets (the job fails at that
 //! line); `ALARM:N` or a reset of the mill fails it at once; a silent link fails it too.
+//!
+//! The streamer takes its messages from the task's parser, one at a time, and the stream
+//! returns right after the message that ends it: what follows stays in the parser for the
+//! idle loop, and what the idle loop had half received is finished here.
 
 use isomill_protocol::{
     Event as PEvent, HaltReason, MachineState, Program as PProgram, Realtime, Streamer,
@@ -11,7 +15,7 @@ use tokio::sync::mpsc;
 use tokio::time::Instant;
 
 use super::{alarm_text, error_text, override_bytes, write, Ctl, Reader, Task, Writer};
-use crate::daemon::link::{MillCommand, Program, StreamEvent};
+use crate::daemon::link::{LinkError, MillCommand, Program, StreamEvent};
 
 impl Task {
     /// Streams one program. `Err` only when the link itself failed (the job is failed too).
@@ -64,16 +68,15 @@ impl Task {
                     PEvent::LineRejected { line, code } => {
                         if failure.is_none() {
                             // Stop what is already buffered too: hold, wait for Hold:0, reset.
-                            failure = Some((
-                                Some(line as u64),
-                                format!("{} at line {line}", error_text(code)),
-                            ));
+                            // The line goes with the failure, not into its reason.
+                            failure = Some((Some(line as u64), error_text(code)));
                             s.abort();
                         }
                     }
                     PEvent::Alarm { code } => {
                         let reason = format!("{} during the job", alarm_text(code));
                         self.problem(reason.clone());
+                        self.alarm_seen(code);
                         let _ = events.send(fail(acked.last().map(|l| l + 1), reason)).await;
                         return Ok(());
                     }
@@ -105,6 +108,7 @@ impl Task {
                             unacked.len()
                         );
                         self.problem(reason.clone());
+                        self.position_lost("the mill reset by itself during a job".into());
                         let _ = events
                             .send(fail(unacked.first().map(|l| *l as u64), reason))
                             .await;
@@ -139,6 +143,19 @@ impl Task {
                     PEvent::ResetSeen | PEvent::Feedback(_) => {}
                 }
             }
+            // One message at a time, each with its events, so that the stream ends right after
+            // the message that ends it.
+            match self.parser.next() {
+                Ok(Some(m)) => {
+                    s.handle_message(m, now());
+                    continue;
+                }
+                Ok(None) => {}
+                Err(e) => {
+                    tracing::warn!("mill sent garbage: {e}");
+                    continue;
+                }
+            }
             if last_rx.elapsed() > dead {
                 let reason = format!(
                     "no answer from the mill for {} ms: link dead",
@@ -163,7 +180,7 @@ impl Task {
                         let _ = events.send(StreamEvent::LinkLost { line: None, reason: "the port closed during the job".into() }).await;
                         return Err("the port closed (end of file)".into());
                     }
-                    Ok(n) => { last_rx = Instant::now(); s.handle_bytes(&buf[..n], now()); }
+                    Ok(n) => { last_rx = Instant::now(); self.parser.push(&buf[..n]); }
                     Err(e) => {
                         let _ = events.send(StreamEvent::LinkLost { line: None, reason: format!("read: {e}") }).await;
                         return Err(format!("read: {e}"));
@@ -183,6 +200,9 @@ impl Task {
                     Some(Ctl::Command(MillCommand::Unlock)) => {}
                     Some(Ctl::Stream { events: other, .. }) => {
                         let _ = other.try_send(fail(None, "a program is already streaming".into()));
+                    }
+                    Some(Ctl::Setup { reply, .. }) => {
+                        let _ = reply.send(Err(LinkError::Busy("a program is streaming".into())));
                     }
                 },
                 _ = events.closed() => {
