@@ -7,7 +7,7 @@ use anyhow::{bail, Context};
 use clap::{Args, Subcommand};
 use serde_json::Value;
 
-use crate::daemon::api::{DaemonStatus, Event, Request};
+use crate::daemon::api::{Axis, DaemonStatus, Event, Request};
 use crate::daemon::client::Client;
 use crate::daemon::job::Stage;
 use crate::daemon::journal::JobRecord;
@@ -65,10 +65,29 @@ pub enum ClientCommand {
     },
     /// Queue a failed or interrupted job again after a line (default: the last line known
     /// executed), with a lead-in that restores the modal state and re-enters the cut.
+    ///
+    /// When the mill may have lost its position since the job stopped (it reset, the link
+    /// was reopened, an alarm, a different machine position), the daemon refuses until the
+    /// mill was homed (`home`) or its work zero set (`zero`) and the operator confirms with
+    /// --position-confirmed.
     ResumeJob {
         id: u64,
         #[arg(long)]
         from_line: Option<u64>,
+        /// I have homed or re-zeroed the mill since it lost its position, and checked it.
+        #[arg(long)]
+        position_confirmed: bool,
+        #[command(flatten)]
+        conn: Conn,
+    },
+    /// Run the mill's homing cycle ($H; needs homing enabled in the mill's $22). Refused
+    /// while a job streams or is held.
+    Home(Conn),
+    /// Set G54 work zero at the tool's present position (G10 L20 P1), on the axes named
+    /// (default all). Refused while a job streams or is held.
+    Zero {
+        #[arg(value_enum)]
+        axes: Vec<ZeroAxis>,
         #[command(flatten)]
         conn: Conn,
     },
@@ -76,6 +95,23 @@ pub enum ClientCommand {
     ResumeQueue(Conn),
     /// Abort every queued job and let the queue run again.
     Clear(Conn),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ZeroAxis {
+    X,
+    Y,
+    Z,
+}
+
+impl From<ZeroAxis> for Axis {
+    fn from(a: ZeroAxis) -> Axis {
+        match a {
+            ZeroAxis::X => Axis::X,
+            ZeroAxis::Y => Axis::Y,
+            ZeroAxis::Z => Axis::Z,
+        }
+    }
 }
 
 fn connect(c: &Conn) -> anyhow::Result<Client> {
@@ -137,8 +173,23 @@ pub fn run(cmd: ClientCommand) -> anyhow::Result<()> {
         ClientCommand::ResumeJob {
             id,
             from_line,
+            position_confirmed,
             conn,
-        } => (Request::ResumeJob { id, from_line }, conn),
+        } => (
+            Request::ResumeJob {
+                id,
+                from_line,
+                position_confirmed,
+            },
+            conn,
+        ),
+        ClientCommand::Home(c) => (Request::Home, c),
+        ClientCommand::Zero { axes, conn } => (
+            Request::Zero {
+                axes: axes.into_iter().map(Axis::from).collect(),
+            },
+            conn,
+        ),
         ClientCommand::ResumeQueue(c) => (Request::ResumeQueue, c),
         ClientCommand::Clear(c) => (Request::Clear, c),
     };
@@ -191,6 +242,11 @@ fn print_human(req: &Request, reply: &Value) -> anyhow::Result<()> {
             if let Some(p) = &m.last_problem {
                 println!("       {p}");
             }
+            match (&st.position.set_by, &st.position.lost) {
+                (Some(how), _) => println!("       position: {how}"),
+                (None, Some(why)) => println!("       position not set since: {why}"),
+                (None, None) => {}
+            }
             if let Some(j) = &st.active {
                 println!("{}", job_line(j));
             }
@@ -209,6 +265,13 @@ fn print_human(req: &Request, reply: &Value) -> anyhow::Result<()> {
             println!("queued job {} ({})", j.id, j.source.kind());
         }
         Request::Clear => println!("cleared: {}", reply["aborted"]),
+        Request::Home | Request::Zero { .. } => {
+            let d = &reply["done"];
+            println!(
+                "done: G54 {} -> {}, machine position {}",
+                d["g54_before"], d["g54_after"], d["mpos"]
+            );
+        }
         _ => println!("ok"),
     }
     Ok(())

@@ -13,6 +13,7 @@ use tokio::io::{AsyncBufRead, AsyncBufReadExt};
 
 use super::journal::JobRecord;
 use super::link::MillStatus;
+use super::position::PositionTrust;
 
 /// Longest request line accepted, newline excluded.
 pub const MAX_REQUEST: usize = 64 * 1024;
@@ -43,14 +44,34 @@ pub enum Request {
         feed: i32,
     },
     /// `from_line`: resume after this line; default the last line known executed.
+    /// `position_confirmed`: the operator has homed or set work zero since the mill may have
+    /// lost its position, and checked it; without it such a resume is refused.
     ResumeJob {
         id: u64,
         #[serde(default, skip_serializing_if = "Option::is_none")]
         from_line: Option<u64>,
+        #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+        position_confirmed: bool,
+    },
+    /// The homing cycle (`$H`); refused while a job streams or is held.
+    Home,
+    /// G54 work zero at the tool's present position on these axes (all when empty);
+    /// refused while a job streams or is held.
+    Zero {
+        #[serde(default)]
+        axes: Vec<Axis>,
     },
     ResumeQueue,
     Clear,
     Subscribe,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Axis {
+    X,
+    Y,
+    Z,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -60,6 +81,9 @@ pub struct DaemonStatus {
     pub active: Option<JobRecord>,
     pub queued: usize,
     pub mill: MillStatus,
+    /// Whether the mill's machine position can be trusted.
+    #[serde(default)]
+    pub position: PositionTrust,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -194,9 +218,32 @@ mod tests {
             r,
             Request::ResumeJob {
                 id: 3,
-                from_line: None
+                from_line: None,
+                position_confirmed: false,
             }
         );
+        let (_, r) =
+            parse_request(br#"{"cmd":"resume-job","id":3,"position_confirmed":true}"#).unwrap();
+        assert!(matches!(
+            r,
+            Request::ResumeJob {
+                position_confirmed: true,
+                ..
+            }
+        ));
+        let (_, r) = parse_request(br#"{"cmd":"zero","axes":["x","z"]}"#).unwrap();
+        assert_eq!(
+            r,
+            Request::Zero {
+                axes: vec![Axis::X, Axis::Z]
+            }
+        );
+        let (_, r) = parse_request(br#"{"cmd":"zero"}"#).unwrap();
+        assert_eq!(r, Request::Zero { axes: vec![] });
+        let e = parse_request(br#"{"cmd":"zero","axes":["w"]}"#).unwrap_err();
+        assert!(e.to_string().contains('w'), "{e}");
+        let e = parse_request(br#"{"cmd":"home","axes":["x"]}"#).unwrap_err();
+        assert!(e.to_string().contains("axes"), "{e}");
         let e = parse_request(br#"{"cmd":"resume-job","from_line":3}"#).unwrap_err();
         assert!(e.to_string().contains("id"), "{e}");
         let e = parse_request(br#"{"cmd":"status","extra":1}"#).unwrap_err();

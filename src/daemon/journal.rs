@@ -14,6 +14,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use super::job::{JobSource, Stage};
+use super::position::PositionRecord;
 use crate::fsutil::write_atomic;
 
 pub const JOURNAL_FILE: &str = "journal.jsonl";
@@ -58,6 +59,13 @@ pub struct JobRecord {
     pub from_line: u64,
     pub submitted_ms: u64,
     pub updated_ms: u64,
+    /// Where the mill was when the job stopped streaming (absent in older journals).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stop_position: Option<PositionRecord>,
+    /// For a resumed job: the position epoch in which `resume-job` found the position
+    /// trustworthy; the job streams only while it lasts.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub resume_epoch: Option<u64>,
 }
 
 impl JobRecord {
@@ -76,6 +84,8 @@ impl JobRecord {
             from_line,
             submitted_ms: now,
             updated_ms: now,
+            stop_position: None,
+            resume_epoch: None,
         }
     }
 }
@@ -103,6 +113,14 @@ pub enum Entry {
         acked: u64,
         executed: u64,
         at_ms: u64,
+    },
+    /// Where the mill was when the job stopped streaming.
+    StopPosition {
+        position: PositionRecord,
+    },
+    /// `resume-job` checked the mill's position in this epoch.
+    ResumeChecked {
+        epoch: u64,
     },
 }
 
@@ -158,6 +176,8 @@ pub fn apply(rec: &mut JobRecord, entry: &Entry) -> Result<(), JournalError> {
             rec.executed_line = *executed;
             rec.updated_ms = *at_ms;
         }
+        Entry::StopPosition { position } => rec.stop_position = Some(position.clone()),
+        Entry::ResumeChecked { epoch } => rec.resume_epoch = Some(*epoch),
     }
     Ok(())
 }

@@ -36,7 +36,7 @@ use api::{DaemonStatus, Event, Request};
 use config::Settings;
 use job::{parse_job, JobContext, JobSource, Stage};
 use journal::JobRecord;
-use link::{MillCommand, MillLink};
+use link::{MillCommand, MillLink, SetupOp};
 use paths::check_input;
 use store::{Recovery, Store, StoreError};
 
@@ -171,12 +171,14 @@ impl Daemon {
 
     pub async fn status(&self) -> Result<DaemonStatus, DaemonError> {
         let mill = self.link.status().borrow().clone();
+        let position = self.link.position_trust();
         self.with_store(move |s| {
             Ok(DaemonStatus {
                 queue_stopped: s.stopped().map(str::to_owned),
                 active: s.active().cloned(),
                 queued: s.jobs().filter(|j| j.stage == Stage::Queued).count(),
                 mill,
+                position,
             })
         })
         .await
@@ -303,9 +305,34 @@ impl Daemon {
                     (Err(e), None) => Err(e.to_string()),
                 }
             }
-            Request::ResumeJob { id, from_line } => {
+            Request::ResumeJob {
+                id,
+                from_line,
+                position_confirmed,
+            } => {
+                let old = self
+                    .with_store(move |st| st.get(id).cloned())
+                    .await
+                    .map_err(s)?;
+                let trust = self.link.position_trust();
+                let mill = self.link.status().borrow().clone();
+                position::check_resume(
+                    id,
+                    old.stop_position.as_ref(),
+                    &trust,
+                    &mill,
+                    position_confirmed,
+                )
+                .map_err(|e| e.to_string())?;
+                if position_confirmed {
+                    tracing::warn!(
+                        "job {id}: resume with the position confirmed by the operator ({})",
+                        trust.set_by.as_deref().unwrap_or("nothing doubted")
+                    );
+                }
+                let epoch = trust.epoch;
                 let rec = self
-                    .with_store(move |st| st.resume_job(id, from_line))
+                    .with_store(move |st| st.resume_job_checked(id, from_line, epoch))
                     .await
                     .map_err(s)?;
                 self.publish_job(&rec);
@@ -313,6 +340,16 @@ impl Daemon {
                 Ok(
                     json!({ "job": rec, "note": "queued; the queue runs it once resumed (resume-queue)" }),
                 )
+            }
+            Request::Home => self.setup(SetupOp::Home).await,
+            Request::Zero { axes } => {
+                let on = |a: api::Axis| axes.is_empty() || axes.contains(&a);
+                let op = SetupOp::Zero {
+                    x: on(api::Axis::X),
+                    y: on(api::Axis::Y),
+                    z: on(api::Axis::Z),
+                };
+                self.setup(op).await
             }
             Request::ResumeQueue => {
                 self.with_store(|st| st.resume_queue()).await.map_err(s)?;
@@ -331,6 +368,31 @@ impl Daemon {
             }
             Request::Subscribe => Err("subscribe is handled by the connection".into()),
         }
+    }
+
+    /// Homing or work zero: never under a job (streaming or held), answered once the mill
+    /// has answered, logged with the G54 offset before and after.
+    async fn setup(&self, op: SetupOp) -> Result<Value, String> {
+        let active = self
+            .with_store(|st| Ok(st.active().map(|j| (j.id, j.stage))))
+            .await
+            .map_err(|e| e.to_string())?;
+        if let Some((id, stage)) = active {
+            return Err(format!("job {id} is {stage}: abort it or let it end first"));
+        }
+        let done = self
+            .link
+            .setup(op)
+            .await
+            .map_err(|_| "the mill link went away".to_string())?
+            .map_err(|e| e.to_string())?;
+        tracing::info!(
+            "{op:?}: G54 before {:?}, after {:?}, machine position {:?}",
+            done.g54_before,
+            done.g54_after,
+            done.mpos
+        );
+        Ok(json!({ "done": done }))
     }
 
     fn mill(&self, cmd: MillCommand) -> Result<Value, String> {

@@ -83,7 +83,7 @@ pub fn doubts(
 ) -> Vec<String> {
     let Some(rec) = stopped else {
         return vec![format!(
-            "the journal of job {id} holds no machine position (written by an older daemon)"
+            "the journal of job {id} holds no machine position (it stopped before one was recorded)"
         )];
     };
     let mut why = Vec::new();

@@ -1,12 +1,15 @@
 //! Restarting a program part-way, after a reset, a disconnect or a crash.
 //!
-//! GRBL forgets its modal state on a reset, and the tool may have stopped anywhere. So the
-//! resumed stream begins with a lead-in: metric absolute moves in the program's coordinate
-//! system, a retract to the safe height, a rapid over the point where line N left the tool,
-//! the spindle started as the program had it and a dwell to spin up, a plunge at the plunge
-//! feed, then the modal state the program had after line N (the protocol crate's
-//! `Program::modal_state_before` and `ModalState::to_gcode_preamble`). Only an operator's
-//! `resume-job` gets here: nothing restarts motion on its own.
+//! GRBL forgets its modal state on a reset, and the tool may have stopped anywhere, possibly
+//! down in the work. So the resumed stream begins with a lead-in: metric absolute moves in
+//! the program's coordinate system, a retract in machine coordinates (`G53 G0 Z`, near the
+//! top of the Z travel: a work Z may lie below the tool when the work offset is not what
+//! the program assumed), a rapid over the point where line N left the tool, down to the
+//! program's own rapid height, the spindle started as the program had it and a dwell to
+//! spin up, a plunge at the plunge feed, then the modal state the program had after line N
+//! (the protocol crate's `Program::modal_state_before` and `ModalState::to_gcode_preamble`).
+//! Only an operator's `resume-job` gets here, after the position check of
+//! [`super::position`]: nothing restarts motion on its own.
 
 use isomill_protocol::{ModalState, Program as PProgram, Spindle};
 use thiserror::Error;
@@ -19,10 +22,26 @@ pub enum ResumeError {
     Cannot { line: u64, why: String },
 }
 
+/// The lead-in's retract stays this far below the top of the Z travel (machine Z 0 in
+/// GRBL's convention, where homing leaves the tool a pull-off below), mm.
+pub const TOP_MARGIN_MM: f64 = 1.0;
+
+/// The lead-in's retract height in machine coordinates: the top of the Z travel less a
+/// margin, or where the tool is when that is higher (a retract never moves down).
+pub fn machine_retract_z(travel_z: f64, now_z: Option<f64>) -> f64 {
+    let top = -TOP_MARGIN_MM.min(travel_z / 2.0);
+    match now_z {
+        Some(z) if z.is_finite() && z > top => z.min(0.0),
+        _ => top,
+    }
+}
+
 /// How the lead-in moves.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LeadIn {
-    /// Retract height, work Z mm.
+    /// First retract, machine Z mm (`G53`), see [`machine_retract_z`].
+    pub machine_z: f64,
+    /// Height to come down to over the resume point before the plunge, work Z mm.
     pub safe_z: f64,
     /// Plunge feed, mm/min.
     pub plunge: f64,
@@ -77,16 +96,19 @@ pub fn resumed(
     // An axis the program has not moved yet stays where it is: the program never said where
     // it should be.
     let at = trace[next - 1];
-    let mut lead_in = vec![format!("G21 G90 G17 G94 G{}", 54 + modal.wcs)];
-    if !at[2].is_nan() {
-        lead_in.push(format!("G0 Z{}", num(lead.safe_z.max(at[2]))));
-    }
+    let mut lead_in = vec![
+        format!("G21 G90 G17 G94 G{}", 54 + modal.wcs),
+        format!("G53 G0 Z{}", num(lead.machine_z)),
+    ];
     let xy: Vec<String> = (0..2)
         .filter(|&a| !at[a].is_nan())
         .map(|a| format!("{}{}", ['X', 'Y'][a], num(at[a])))
         .collect();
     if !xy.is_empty() {
         lead_in.push(format!("G0 {}", xy.join(" ")));
+    }
+    if !at[2].is_nan() {
+        lead_in.push(format!("G0 Z{}", num(lead.safe_z.max(at[2]))));
     }
     if modal.spindle != Spindle::Off {
         lead_in.push(format!(
@@ -126,6 +148,7 @@ mod tests {
         let env = MachineEnvelope::from_grbl([200.0; 3], [0.0; 3]);
         let trace = bounds::check(&all.lines, "a.nc", &env, None).unwrap();
         let lead = LeadIn {
+            machine_z: -1.0,
             safe_z: -1.0,
             plunge: 100.0,
             dwell: 1.5,
@@ -133,13 +156,14 @@ mod tests {
         let p = resumed(&all, &trace, 7, &lead).unwrap();
         let texts: Vec<&str> = p.lines.iter().map(|(_, t)| t.as_str()).collect();
         assert_eq!(texts[0], "G21 G90 G17 G94 G54");
-        assert_eq!(texts[1], "G0 Z-1");
+        assert_eq!(texts[1], "G53 G0 Z-1");
         assert_eq!(texts[2], "G0 X-50.8 Y-25.4");
-        assert_eq!(texts[3], "S9000 M3");
-        assert_eq!(texts[4], "G4 P1.5");
-        assert_eq!(texts[5], "G1 Z-7.62 F100");
+        assert_eq!(texts[3], "G0 Z-1");
+        assert_eq!(texts[4], "S9000 M3");
+        assert_eq!(texts[5], "G4 P1.5");
+        assert_eq!(texts[6], "G1 Z-7.62 F100");
         // Then the program's own state: inches, absolute, its feed, then line 8.
-        assert!(texts[6].starts_with("G20 G90 G17 G94 G54"), "{}", texts[6]);
+        assert!(texts[7].starts_with("G20 G90 G17 G94 G54"), "{}", texts[7]);
         assert!(texts.contains(&"F20"), "{texts:?}");
         assert_eq!(p.lines.last().unwrap(), &(9, "M5".to_string()));
         assert!(p.lines.iter().all(|(n, _)| *n >= 7));
@@ -147,6 +171,44 @@ mod tests {
         assert!(resumed(&all, &trace, 9, &lead).is_err());
         // Axes not moved yet are left alone.
         let p = resumed(&all, &trace, 2, &lead).unwrap();
-        assert_eq!(p.lines[1].1, "G20 G90 G17 G94 G54");
+        assert_eq!(p.lines[2].1, "G20 G90 G17 G94 G54");
+    }
+
+    /// The case of a controller that restarted with the tool down in the work: the first
+    /// motion of the lead-in is a retract in machine coordinates, before any XY move and
+    /// before any move to a work Z.
+    #[test]
+    fn the_first_motion_is_a_machine_z_retract() {
+        let text = "G21 G90\nG0 Z-5\nG0 X-43 Y-39\nG1 Z-11 F300\nG1 X-40\nG1 X-30\n";
+        let all = code_lines(text, "a.nc").unwrap();
+        let env = MachineEnvelope::from_grbl([200.0; 3], [0.0; 3]);
+        let trace = bounds::check(&all.lines, "a.nc", &env, None).unwrap();
+        let lead = LeadIn {
+            machine_z: machine_retract_z(200.0, Some(-11.0)),
+            safe_z: -5.0,
+            plunge: 100.0,
+            dwell: 0.0,
+        };
+        let p = resumed(&all, &trace, 5, &lead).unwrap();
+        let motion: Vec<&str> = p
+            .lines
+            .iter()
+            .map(|(_, t)| t.as_str())
+            .filter(|t| t.contains('X') || t.contains('Y') || t.contains('Z'))
+            .collect();
+        assert_eq!(motion[0], "G53 G0 Z-1", "{motion:?}");
+        assert_eq!(motion[1], "G0 X-40 Y-39", "{motion:?}");
+        assert_eq!(motion[2], "G0 Z-5", "{motion:?}");
+        assert_eq!(motion[3], "G1 Z-11 F100", "{motion:?}");
+    }
+
+    #[test]
+    fn the_machine_retract_never_moves_down() {
+        assert_eq!(machine_retract_z(200.0, None), -TOP_MARGIN_MM);
+        assert_eq!(machine_retract_z(200.0, Some(-150.0)), -TOP_MARGIN_MM);
+        // Already above the usual height (a pull-off smaller than the margin): stay there.
+        assert_eq!(machine_retract_z(200.0, Some(-0.5)), -0.5);
+        assert_eq!(machine_retract_z(200.0, Some(f64::NAN)), -TOP_MARGIN_MM);
+        assert_eq!(machine_retract_z(1.0, None), -0.5);
     }
 }

@@ -12,8 +12,9 @@ use tokio::sync::{mpsc, watch};
 use super::job::{JobSource, RenderSpec, Stage};
 use super::journal::JobRecord;
 use super::link::{MillCommand, StreamEvent};
+use super::position::{self, PositionRecord};
 use super::program::code_lines;
-use super::resume::{resumed, LeadIn};
+use super::resume::{machine_retract_z, resumed, LeadIn};
 use super::store::{DEPTH_EXR, JOB_NC, SHADED_PNG};
 use super::{bounds, planning, Daemon};
 use crate::depthmap::DepthMap;
@@ -170,6 +171,10 @@ async fn stages(d: &Arc<Daemon>, id: u64) -> Result<(), Stop> {
     let nc = dir.join(JOB_NC);
     let from = rec.from_line;
     let lead = LeadIn {
+        machine_z: machine_retract_z(
+            d.settings.machine.travel_mm[2],
+            d.link.status().borrow().mpos.map(|p| p[2]),
+        ),
         safe_z: env.max[2],
         plunge: d
             .settings
@@ -209,6 +214,10 @@ async fn stages(d: &Arc<Daemon>, id: u64) -> Result<(), Stop> {
     d.with_store(move |s| s.total(id, total))
         .await
         .map_err(|e| Stop::failed(format!("journal: {e}")))?;
+    if from > 0 {
+        position::check_before_stream(rec.resume_epoch, &d.link.position_trust())
+            .map_err(|e| Stop::failed(e.to_string()))?;
+    }
     stage(d, id, Stage::Streaming).await?;
     stream_stage(d, id, program).await
 }
@@ -255,9 +264,35 @@ fn write_outputs(map: &DepthMap, dir: &Path) -> Result<(), String> {
         .map_err(|e| e.to_string())
 }
 
-/// Streams through the link and journals progress. An `ok` only means the mill buffered the
-/// line; the link reports executed lines separately and both are kept.
+/// Streams, and when the stream stops short journals where the mill was (a resume compares
+/// the mill with it). The epoch is the one the stream started in: any loss of position
+/// during the job then shows as a different epoch.
 async fn stream_stage(d: &Arc<Daemon>, id: u64, program: super::link::Program) -> Result<(), Stop> {
+    let epoch = d.link.position_trust().epoch;
+    let mut mpos = d.link.status().borrow().mpos;
+    let r = stream_events(d, id, program, &mut mpos).await;
+    if r.is_err() {
+        let position = PositionRecord {
+            mpos,
+            epoch,
+            at_ms: super::journal::now_ms(),
+        };
+        if let Err(e) = d.with_store(move |s| s.stop_position(id, position)).await {
+            tracing::error!("job {id}: could not record where the mill stopped: {e}");
+        }
+    }
+    r
+}
+
+/// Streams through the link and journals progress. An `ok` only means the mill buffered the
+/// line; the link reports executed lines separately and both are kept. `mpos` follows the
+/// mill's machine position at each report.
+async fn stream_events(
+    d: &Arc<Daemon>,
+    id: u64,
+    program: super::link::Program,
+    mpos: &mut Option<[f64; 3]>,
+) -> Result<(), Stop> {
     let (tx, mut rx) = mpsc::channel(256);
     // GRBL answers nothing and moves nothing during a dwell, so the watchdog allows the
     // program's longest one on top.
@@ -286,6 +321,9 @@ async fn stream_stage(d: &Arc<Daemon>, id: u64, program: super::link::Program) -
         };
         if let StreamEvent::Progress { acked, executed } = ev {
             let st = d.link.status().borrow().clone();
+            if st.mpos.is_some() {
+                *mpos = st.mpos;
+            }
             let key = (
                 acked,
                 executed,

@@ -15,6 +15,7 @@ use thiserror::Error;
 
 use super::job::{JobSource, Stage};
 use super::journal::{Entry, JobRecord, Journal, JournalError};
+use super::position::PositionRecord;
 use crate::fsutil::write_atomic;
 
 pub const JOB_TOML: &str = "JOB.toml";
@@ -349,5 +350,37 @@ impl Store {
             old.name
         );
         self.submit(name, JobSource::Gcode { path: program }, None, from_line)
+    }
+
+    /// Queues the resume of job `id` (see [`Store::resume_job`]) and records that the mill's
+    /// position was checked in position epoch `epoch`, in one step under the store's lock.
+    pub fn resume_job_checked(
+        &mut self,
+        id: u64,
+        from_line: Option<u64>,
+        epoch: u64,
+    ) -> Result<JobRecord, StoreError> {
+        let stopped_at = self.get(id)?.stop_position.clone();
+        let rec = self.resume_job(id, from_line)?;
+        let journal = self.journal(rec.id)?;
+        // The resumed program goes on from where the old one stopped: until it streams
+        // itself, that is where it stopped too (a resume refused before motion compares
+        // the mill with it again).
+        if let Some(position) = stopped_at {
+            journal.append(Entry::StopPosition { position })?;
+        }
+        Ok(journal.append(Entry::ResumeChecked { epoch })?.clone())
+    }
+
+    /// Records where the mill was when job `id` stopped streaming.
+    pub fn stop_position(
+        &mut self,
+        id: u64,
+        position: PositionRecord,
+    ) -> Result<JobRecord, StoreError> {
+        Ok(self
+            .journal(id)?
+            .append(Entry::StopPosition { position })?
+            .clone())
     }
 }

@@ -308,6 +308,7 @@ fn mill_error_fails_the_job_and_stops_the_queue() {
         c.request(&Request::ResumeJob {
             id: a.id,
             from_line: Some(1),
+            position_confirmed: false,
         })
         .unwrap()["job"]
             .clone(),

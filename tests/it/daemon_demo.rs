@@ -337,6 +337,7 @@ fn a_resumed_render_job_is_checked_against_its_stock() {
             .request(&Request::ResumeJob {
                 id,
                 from_line: None,
+                position_confirmed: false,
             })
             .unwrap();
         let rid = r["job"]["id"].as_u64().expect("resumed");

@@ -1,5 +1,5 @@
 //! The daemon against the software mill on a pseudo-terminal (fast time): whole jobs, mill
-//! errors and alarms, a lost link and a resumed cut, a stalled mill, line noise.
+//! errors and alarms, a lost link, a stalled mill, line noise (resumed cuts: daemon_resume).
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -18,21 +18,30 @@ use isomill_sim::{Sim, SimConfig, SimHandle};
 use super::common::ServedDaemon;
 use super::daemon_serial::PTY;
 
-const CELL: f64 = 0.25;
+pub(super) const CELL: f64 = 0.25;
 
 fn spawn_sim(dir: &Path, faults: &str) -> SimHandle {
+    spawn_sim_with(sim_config(dir, faults))
+}
+
+pub(super) fn spawn_sim_with(cfg: SimConfig) -> SimHandle {
+    let _g = PTY.lock().unwrap();
+    Sim::spawn(cfg).unwrap().0
+}
+
+/// The sim of these tests: fast time, a stock, a 3 mm ball, the faults given.
+pub(super) fn sim_config(dir: &Path, faults: &str) -> SimConfig {
     let mut cfg = SimConfig::new(dir.join("mill"));
     cfg.time_scale = 0.0;
     cfg.machine.stock = Some("-30,-30,-15:0,0,-5".parse::<StockBox>().unwrap());
     cfg.machine.cell = CELL;
     cfg.machine.tool = "ball:3".parse().unwrap();
     cfg.machine.faults = faults.parse().unwrap();
-    let _g = PTY.lock().unwrap();
-    Sim::spawn(cfg).unwrap().0
+    cfg
 }
 
 /// A raster of short segments over a wavy surface: about 500 lines.
-fn program() -> String {
+pub(super) fn program() -> String {
     let mut s = String::from("G21 G90 G94\nG0 Z-2\nG0 X-25 Y-25\nS10000 M3\nG4 P0.5\n");
     s.push_str("G1 Z-6 F600\nF1500\n");
     for row in 0..21 {
@@ -53,12 +62,12 @@ fn program() -> String {
 }
 
 /// A daemon on its own runtime thread, stopped on drop.
-struct Running {
+pub(super) struct Running {
     daemon: ServedDaemon,
     root: PathBuf,
 }
 
-fn start(root: &Path, timing: &str) -> Running {
+pub(super) fn start(root: &Path, timing: &str) -> Running {
     std::fs::create_dir_all(root.join("in")).unwrap();
     let text = format!(
         "[serial]\nport = \"{}\"\n[machine]\ntravel_mm = [200, 200, 200]\nsafe_z_mm = 5\n\
@@ -77,16 +86,16 @@ fn start(root: &Path, timing: &str) -> Running {
 }
 
 impl Running {
-    fn client(&self) -> Client {
+    pub(super) fn client(&self) -> Client {
         self.daemon.client()
     }
 
-    fn wait_idle(&self) {
+    pub(super) fn wait_idle(&self) {
         crate::common::wait_idle(&mut self.client());
     }
 
     /// Submits `text` as a G-code job and follows it to its end.
-    fn run(&self, text: &str) -> JobRecord {
+    pub(super) fn run(&self, text: &str) -> JobRecord {
         let nc = self.root.join("in/job.nc");
         std::fs::write(&nc, text).unwrap();
         self.wait_idle();
@@ -97,11 +106,11 @@ impl Running {
     }
 }
 
-fn follow(sub: &mut Client, id: u64) -> JobRecord {
+pub(super) fn follow(sub: &mut Client, id: u64) -> JobRecord {
     crate::common::follow(sub, id).1
 }
 
-fn max_diff(a: &HeightField, b: &HeightField) -> f64 {
+pub(super) fn max_diff(a: &HeightField, b: &HeightField) -> f64 {
     assert_eq!((a.nx, a.ny), (b.nx, b.ny));
     a.heights
         .iter()
@@ -111,7 +120,7 @@ fn max_diff(a: &HeightField, b: &HeightField) -> f64 {
 }
 
 /// The cut of an uninterrupted, fault-free run.
-fn reference_cut() -> HeightField {
+pub(super) fn reference_cut() -> HeightField {
     let dir = tempfile::tempdir().unwrap();
     let sim = spawn_sim(dir.path(), "");
     let d = start(dir.path(), "");
@@ -209,41 +218,6 @@ fn stalled_mill_trips_the_watchdog() {
         "{:?}",
         end.reason
     );
-}
-
-#[test]
-fn disconnect_interrupts_and_resume_cuts_like_an_uninterrupted_run() {
-    let reference = reference_cut();
-    let dir = tempfile::tempdir().unwrap();
-    let sim = spawn_sim(dir.path(), "disconnect@250=300ms");
-    let d = start(dir.path(), "dead_after_polls = 10");
-    let end = d.run(&program());
-    assert_eq!(end.stage, Stage::Interrupted, "{:?}", end.reason);
-    let partial = sim.stock().unwrap();
-    assert!(
-        max_diff(&partial, &reference) > 2.0 * CELL,
-        "the interrupted cut is not yet the full cut"
-    );
-    // Nothing moves until the operator says so; then the job resumes after its last
-    // executed line with a lead-in.
-    d.wait_idle();
-    let mut c = d.client();
-    let mut sub = d.client();
-    sub.request(&Request::Subscribe).unwrap();
-    let r = c
-        .request(&Request::ResumeJob {
-            id: end.id,
-            from_line: None,
-        })
-        .unwrap();
-    let id = r["job"]["id"].as_u64().expect("resumed");
-    assert_eq!(r["job"]["from_line"].as_u64(), Some(end.executed_line));
-    c.request(&Request::ResumeQueue).unwrap();
-    let again = follow(&mut sub, id);
-    assert_eq!(again.stage, Stage::Done, "{:?}", again.reason);
-    let cut = sim.stock().unwrap();
-    let diff = max_diff(&cut, &reference);
-    assert!(diff <= CELL, "resumed cut differs by {diff} mm");
 }
 
 #[test]

@@ -9,6 +9,7 @@ mod daemon_config;
 mod daemon_demo;
 mod daemon_jobs;
 mod daemon_journal;
+mod daemon_resume;
 mod daemon_serial;
 mod daemon_sim;
 mod depthmap;
