@@ -78,8 +78,20 @@ pub fn resumed(
         .iter()
         .position(|(n, _)| *n > from_line)
         .ok_or_else(|| cannot("no program line follows it".into()))?;
+    let retract = format!("G53 G0 Z{}", num(lead.machine_z));
     if next == 0 {
-        return Ok(all.clone());
+        // From the start: the program makes its own way in, but the tool may be down in the
+        // work where the interrupted run left it.
+        let mut lines = vec![
+            (from_line, "G21 G90 G17 G94 G54".to_string()),
+            (from_line, retract),
+        ];
+        lines.extend(all.lines.iter().cloned());
+        return Ok(Program {
+            lines,
+            total: all.total,
+            done_before: from_line,
+        });
     }
     let pp = PProgram::from_lines(all.lines.iter().map(|(n, t)| (*n as usize, t.as_str())))
         .map_err(|e| cannot(e.to_string()))?;
@@ -96,10 +108,7 @@ pub fn resumed(
     // An axis the program has not moved yet stays where it is: the program never said where
     // it should be.
     let at = trace[next - 1];
-    let mut lead_in = vec![
-        format!("G21 G90 G17 G94 G{}", 54 + modal.wcs),
-        format!("G53 G0 Z{}", num(lead.machine_z)),
-    ];
+    let mut lead_in = vec![format!("G21 G90 G17 G94 G{}", 54 + modal.wcs), retract];
     let xy: Vec<String> = (0..2)
         .filter(|&a| !at[a].is_nan())
         .map(|a| format!("{}{}", ['X', 'Y'][a], num(at[a])))
@@ -200,6 +209,32 @@ mod tests {
         assert_eq!(motion[1], "G0 X-40 Y-39", "{motion:?}");
         assert_eq!(motion[2], "G0 Z-5", "{motion:?}");
         assert_eq!(motion[3], "G1 Z-11 F100", "{motion:?}");
+    }
+
+    #[test]
+    fn a_resume_from_the_start_retracts_first_too() {
+        let all = code_lines("G21 G90\nG0 Z-5\nG1 Z-11 F300\n", "a.nc").unwrap();
+        let env = MachineEnvelope::from_grbl([200.0; 3], [0.0; 3]);
+        let trace = bounds::check(&all.lines, "a.nc", &env, None).unwrap();
+        let lead = LeadIn {
+            machine_z: -1.0,
+            safe_z: -5.0,
+            plunge: 100.0,
+            dwell: 0.0,
+        };
+        let p = resumed(&all, &trace, 0, &lead).unwrap();
+        let texts: Vec<&str> = p.lines.iter().map(|(_, t)| t.as_str()).collect();
+        assert_eq!(
+            texts,
+            [
+                "G21 G90 G17 G94 G54",
+                "G53 G0 Z-1",
+                "G21 G90",
+                "G0 Z-5",
+                "G1 Z-11 F300"
+            ]
+        );
+        assert_eq!(p.done_before, 0);
     }
 
     #[test]

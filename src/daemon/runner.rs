@@ -170,6 +170,8 @@ async fn stages(d: &Arc<Daemon>, id: u64) -> Result<(), Stop> {
     stage(d, id, Stage::Checking).await?;
     let nc = dir.join(JOB_NC);
     let from = rec.from_line;
+    // A resume from line 0 is still a resume: the tool may be down in the work.
+    let resuming = from > 0 || rec.resume_epoch.is_some();
     let lead = LeadIn {
         machine_z: machine_retract_z(
             d.settings.machine.travel_mm[2],
@@ -189,7 +191,7 @@ async fn stages(d: &Arc<Daemon>, id: u64) -> Result<(), Stop> {
         let all = code_lines(&text, JOB_NC).map_err(|e| e.to_string())?;
         let trace =
             bounds::check(&all.lines, JOB_NC, &env, stock.as_ref()).map_err(|e| e.to_string())?;
-        if from == 0 {
+        if !resuming {
             return Ok(all);
         }
         // Retract to the highest point the program itself uses, not above the travel.
@@ -214,7 +216,7 @@ async fn stages(d: &Arc<Daemon>, id: u64) -> Result<(), Stop> {
     d.with_store(move |s| s.total(id, total))
         .await
         .map_err(|e| Stop::failed(format!("journal: {e}")))?;
-    if from > 0 {
+    if resuming {
         position::check_before_stream(rec.resume_epoch, &d.link.position_trust())
             .map_err(|e| Stop::failed(e.to_string()))?;
     }
