@@ -13,7 +13,7 @@ use tokio::task::JoinHandle;
 
 use super::{Ctl, Task};
 use crate::daemon::config::{MachineSettings, SerialSettings, Timing};
-use crate::daemon::link::{MillStatus, Program, StreamEvent};
+use crate::daemon::link::{MillCommand, MillStatus, Program, StreamEvent};
 use crate::daemon::position::PositionTrust;
 
 /// How long the scripted mill waits for the daemon before the test fails (never reached
@@ -256,5 +256,34 @@ async fn a_refused_line_fails_the_stream_with_a_reason_that_does_not_repeat_the_
         }
         other => panic!("{other:?}"),
     }
+    rig.stop().await;
+}
+
+/// An `ok` for the idle loop's `$X` that comes after a stream was asked for belongs to the
+/// `$X`: the stream starts once it has come, and its own line gets the next `ok`.
+#[tokio::test(flavor = "current_thread")]
+async fn a_stream_waits_for_the_answer_to_an_unlock() {
+    let mut rig = Rig::start().await;
+    let _ = rig.ctl.send(Ctl::Command(MillCommand::Unlock));
+    rig.expect(b"$X\n").await;
+    let (tx, mut events) = mpsc::channel(256);
+    let _ = rig.ctl.send(Ctl::Stream {
+        program: Program {
+            lines: vec![(1, "G1X1F100".into())],
+            total: 1,
+            done_before: 0,
+        },
+        events: tx,
+    });
+    // Let the link take the request before the `$X` is answered.
+    for _ in 0..20 {
+        tokio::task::yield_now().await;
+    }
+    rig.send(b"[MSG:Caution: Unlocked]\r\nok\r\n").await;
+    rig.expect(b"G1X1F100\n").await;
+    let mut end = b"ok\r\n".to_vec();
+    end.extend(report([4.0, 5.0, 6.0]));
+    rig.send(&end).await;
+    assert_eq!(outcome(&mut events).await, StreamEvent::Done);
     rig.stop().await;
 }

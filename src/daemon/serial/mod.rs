@@ -536,6 +536,9 @@ impl Task {
         let poll = self.timing.status_poll;
         let mut missed = 0u32;
         let mut outstanding = false;
+        // Lines sent from here (`$X`) whose `ok` has not come: a stream must not start
+        // before it, or the streamer would count that `ok` as its own line's.
+        let mut unanswered = 0usize;
         let mut next_poll = Instant::now();
         self.status.send_modify(|s| {
             s.connected = true;
@@ -567,6 +570,7 @@ impl Task {
                         self.publish_status(&s);
                     }
                     Message::Banner { .. } => {
+                        unanswered = 0;
                         self.problem("the mill reset by itself".into());
                         self.position_lost("the mill reset by itself (a banner)".into());
                     }
@@ -574,7 +578,11 @@ impl Task {
                         self.problem(alarm_text(c));
                         self.alarm_seen(c);
                     }
-                    Message::Error(c) => self.problem(error_text(c)),
+                    Message::Error(c) => {
+                        unanswered = unanswered.saturating_sub(1);
+                        self.problem(error_text(c));
+                    }
+                    Message::Ok => unanswered = unanswered.saturating_sub(1),
                     _ => {}
                 },
                 Ok(Got::Ctl(Some(Ctl::Setup { op, reply }))) => {
@@ -594,7 +602,10 @@ impl Task {
                         MillCommand::Abort => {
                             vec![Realtime::FeedHold.byte(), Realtime::SoftReset.byte()]
                         }
-                        MillCommand::Unlock => b"$X\n".to_vec(),
+                        MillCommand::Unlock => {
+                            unanswered += 1;
+                            b"$X\n".to_vec()
+                        }
                         MillCommand::FeedOverride(d) => override_bytes(d),
                     };
                     if let Err(e) = write(w, &bytes).await {
@@ -602,6 +613,14 @@ impl Task {
                     }
                 }
                 Ok(Got::Ctl(Some(Ctl::Stream { program, events }))) => {
+                    if let Err(why) = self.await_answers(r, &mut unanswered).await {
+                        self.streaming.store(false, Ordering::SeqCst);
+                        let _ = events.try_send(StreamEvent::Failed {
+                            line: None,
+                            reason: why.clone(),
+                        });
+                        return Some(why);
+                    }
                     let end = self.stream(r, w, rx, program, &events).await;
                     self.streaming.store(false, Ordering::SeqCst);
                     outstanding = false;
@@ -621,6 +640,44 @@ impl Task {
                 }
             }
         }
+    }
+}
+
+impl Task {
+    /// Reads until every line the idle loop sent is answered (a reset answers them all).
+    async fn await_answers(
+        &mut self,
+        r: &mut Reader,
+        unanswered: &mut usize,
+    ) -> Result<(), String> {
+        let deadline = Instant::now() + self.timing.banner_timeout;
+        while *unanswered > 0 {
+            match self.next_msg(r, deadline).await? {
+                None => {
+                    return Err(format!(
+                        "the mill did not answer $X within {} ms",
+                        self.timing.banner_timeout.as_millis()
+                    ))
+                }
+                Some(Message::Ok) => *unanswered -= 1,
+                Some(Message::Error(c)) => {
+                    *unanswered -= 1;
+                    self.problem(error_text(c));
+                }
+                Some(Message::Banner { .. }) => {
+                    *unanswered = 0;
+                    self.problem("the mill reset by itself".into());
+                    self.position_lost("the mill reset by itself (a banner)".into());
+                }
+                Some(Message::Alarm(c)) => {
+                    self.problem(alarm_text(c));
+                    self.alarm_seen(c);
+                }
+                Some(Message::Status(s)) => self.publish_status(&s),
+                Some(_) => {}
+            }
+        }
+        Ok(())
     }
 }
 
