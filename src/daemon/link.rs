@@ -136,7 +136,7 @@ pub trait MillLink: Send + Sync + 'static {
     }
 
     /// Homes or sets work zero; the answer comes once the mill has answered.
-    fn setup(&self, op: SetupOp) -> oneshot::Receiver<Result<SetupDone, LinkError>> {
+    fn operate(&self, op: SetupOp) -> oneshot::Receiver<Result<SetupDone, LinkError>> {
         let (tx, rx) = oneshot::channel();
         let _ = tx.send(Err(LinkError::Refused(format!(
             "this mill link cannot do {op:?}"
@@ -177,7 +177,7 @@ impl MillLink for NoMill {
         Err(LinkError::NotConnected(Some(self.reason.clone())))
     }
 
-    fn setup(&self, _op: SetupOp) -> oneshot::Receiver<Result<SetupDone, LinkError>> {
+    fn operate(&self, _op: SetupOp) -> oneshot::Receiver<Result<SetupDone, LinkError>> {
         let (tx, rx) = oneshot::channel();
         let _ = tx.send(Err(LinkError::NotConnected(Some(self.reason.clone()))));
         rx

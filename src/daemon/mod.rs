@@ -341,7 +341,7 @@ impl Daemon {
                     json!({ "job": rec, "note": "queued; the queue runs it once resumed (resume-queue)" }),
                 )
             }
-            Request::Home => self.setup(SetupOp::Home).await,
+            Request::Home => self.operate(SetupOp::Home).await,
             Request::Zero { axes } => {
                 let on = |a: api::Axis| axes.is_empty() || axes.contains(&a);
                 let op = SetupOp::Zero {
@@ -349,7 +349,7 @@ impl Daemon {
                     y: on(api::Axis::Y),
                     z: on(api::Axis::Z),
                 };
-                self.setup(op).await
+                self.operate(op).await
             }
             Request::ResumeQueue => {
                 self.with_store(|st| st.resume_queue()).await.map_err(s)?;
@@ -372,7 +372,7 @@ impl Daemon {
 
     /// Homing or work zero: never under a job (streaming or held), answered once the mill
     /// has answered, logged with the G54 offset before and after.
-    async fn setup(&self, op: SetupOp) -> Result<Value, String> {
+    async fn operate(&self, op: SetupOp) -> Result<Value, String> {
         let active = self
             .with_store(|st| Ok(st.active().map(|j| (j.id, j.stage))))
             .await
@@ -382,7 +382,7 @@ impl Daemon {
         }
         let done = self
             .link
-            .setup(op)
+            .operate(op)
             .await
             .map_err(|_| "the mill link went away".to_string())?
             .map_err(|e| e.to_string())?;

@@ -52,7 +52,8 @@ enum Ctl {
         program: Program,
         events: mpsc::Sender<StreamEvent>,
     },
-    Setup {
+    /// Homing or work zero between jobs.
+    Operate {
         op: SetupOp,
         reply: oneshot::Sender<Result<SetupDone, LinkError>>,
     },
@@ -147,7 +148,7 @@ impl MillLink for SerialLink {
         lock_trust(&self.trust).clone()
     }
 
-    fn setup(&self, op: SetupOp) -> oneshot::Receiver<Result<SetupDone, LinkError>> {
+    fn operate(&self, op: SetupOp) -> oneshot::Receiver<Result<SetupDone, LinkError>> {
         let (tx, rx) = oneshot::channel();
         let st = self.status.borrow().clone();
         let refusal = if !st.connected {
@@ -162,8 +163,8 @@ impl MillLink for SerialLink {
                 let _ = tx.send(Err(e));
             }
             None => {
-                if let Err(mpsc::error::SendError(Ctl::Setup { reply, .. })) =
-                    self.ctl.send(Ctl::Setup { op, reply: tx })
+                if let Err(mpsc::error::SendError(Ctl::Operate { reply, .. })) =
+                    self.ctl.send(Ctl::Operate { op, reply: tx })
                 {
                     let _ =
                         reply.send(Err(LinkError::NotConnected(Some("link task ended".into()))));
@@ -341,7 +342,7 @@ impl Task {
                     reason: format!("no mill connected ({problem})"),
                 });
             }
-            Ctl::Setup { reply, .. } => {
+            Ctl::Operate { reply, .. } => {
                 let _ = reply.send(Err(LinkError::NotConnected(Some(problem.to_string()))));
             }
             Ctl::Command(_) => {}
@@ -585,7 +586,7 @@ impl Task {
                     Message::Ok => unanswered = unanswered.saturating_sub(1),
                     _ => {}
                 },
-                Ok(Got::Ctl(Some(Ctl::Setup { op, reply }))) => {
+                Ok(Got::Ctl(Some(Ctl::Operate { op, reply }))) => {
                     let (done, link) = self.setup_op(r, w, op).await;
                     let _ = reply.send(done);
                     outstanding = false;

@@ -201,7 +201,7 @@ impl Task {
                     Some(Ctl::Stream { events: other, .. }) => {
                         let _ = other.try_send(fail(None, "a program is already streaming".into()));
                     }
-                    Some(Ctl::Setup { reply, .. }) => {
+                    Some(Ctl::Operate { reply, .. }) => {
                         let _ = reply.send(Err(LinkError::Busy("a program is streaming".into())));
                     }
                 },
