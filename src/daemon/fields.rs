@@ -130,6 +130,17 @@ pub fn check_request(req: &Request) -> Result<(), FieldError> {
         Request::Override { feed } => feed_change("override feed", *feed),
         // Numbers only: a job id or line the store looks up and refuses when unknown.
         Request::ResumeJob { .. } => Ok(()),
+        // Typed axes: serde already refused anything else; three at most, each once.
+        Request::Zero { axes } => {
+            let mut seen = Vec::with_capacity(axes.len());
+            for a in axes {
+                if seen.contains(a) {
+                    return Err(err("axes", format!("{a:?} is named twice")));
+                }
+                seen.push(*a);
+            }
+            Ok(())
+        }
         Request::Status
         | Request::Jobs
         | Request::Hold
@@ -138,6 +149,7 @@ pub fn check_request(req: &Request) -> Result<(), FieldError> {
         | Request::Unlock
         | Request::ResumeQueue
         | Request::Clear
+        | Request::Home
         | Request::Subscribe => Ok(()),
     }
 }

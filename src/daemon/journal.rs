@@ -18,6 +18,7 @@ use thiserror::Error;
 
 use super::job::{JobSource, Stage};
 use super::link::MillSetup;
+use super::position::PositionRecord;
 use crate::fsutil::write_atomic;
 
 pub const JOURNAL_FILE: &str = "journal.jsonl";
@@ -70,6 +71,13 @@ pub struct JobRecord {
     /// Until then its failure keeps the queue stopped, across restarts too.
     #[serde(default)]
     pub acknowledged: bool,
+    /// Where the mill was when the job stopped streaming (absent in older journals).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stop_position: Option<PositionRecord>,
+    /// For a resumed job: the position epoch in which `resume-job` found the position
+    /// trustworthy; the job streams only while it lasts.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub resume_epoch: Option<u64>,
 }
 
 impl JobRecord {
@@ -90,6 +98,8 @@ impl JobRecord {
             updated_ms: now,
             mill: None,
             acknowledged: false,
+            stop_position: None,
+            resume_epoch: None,
         }
     }
 }
@@ -125,6 +135,14 @@ pub enum Entry {
     /// The operator let the queue run again after this job ended.
     Acknowledged {
         at_ms: u64,
+    },
+    /// Where the mill was when the job stopped streaming.
+    StopPosition {
+        position: PositionRecord,
+    },
+    /// `resume-job` checked the mill's position in this epoch.
+    ResumeChecked {
+        epoch: u64,
     },
 }
 
@@ -185,6 +203,8 @@ pub fn apply(rec: &mut JobRecord, entry: &Entry) -> Result<(), JournalError> {
             rec.acknowledged = true;
             rec.updated_ms = *at_ms;
         }
+        Entry::StopPosition { position } => rec.stop_position = Some(position.clone()),
+        Entry::ResumeChecked { epoch } => rec.resume_epoch = Some(*epoch),
     }
     Ok(())
 }

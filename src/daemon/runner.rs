@@ -24,8 +24,9 @@ use tokio::sync::{mpsc, watch};
 use super::job::{JobSource, RenderSpec, Stage};
 use super::journal::JobRecord;
 use super::link::{MillCommand, MillSetup, MillStatus, StreamEvent};
+use super::position::{self, PositionRecord};
 use super::program::{check_options, code_lines};
-use super::resume::{resumed, LeadIn};
+use super::resume::{machine_retract_z, resumed, LeadIn};
 use super::store::{DEPTH_EXR, JOB_NC, SHADED_PNG};
 use super::watch::Geometry;
 use super::{bounds, planning, Daemon};
@@ -201,7 +202,13 @@ async fn stages(d: &Arc<Daemon>, id: u64) -> Result<(), Stop> {
     let env = checked_envelope(&d.settings.machine, &setup)?;
     let nc = dir.join(JOB_NC);
     let from = rec.from_line;
+    // A resume from line 0 is still a resume: the tool may be down in the work.
+    let resuming = from > 0 || rec.resume_epoch.is_some();
     let lead = LeadIn {
+        machine_z: machine_retract_z(
+            d.settings.machine.travel_mm[2],
+            d.link.status().borrow().mpos.map(|p| p[2]),
+        ),
         safe_z: env.max[2],
         plunge: d
             .settings
@@ -217,13 +224,14 @@ async fn stages(d: &Arc<Daemon>, id: u64) -> Result<(), Stop> {
         let options = isomill_protocol::BuildOptions::new(&setup.options);
         check_options(&all.lines, JOB_NC, &options).map_err(|e| e.to_string())?;
         let mut start = bounds::Start::from_setup(&setup)?;
-        if from > 0 {
-            // Where the tool is now says nothing about where the program began.
+        if resuming {
+            // Where the tool is now says nothing about where the program began: the lead-in
+            // retracts and moves first.
             start.position = None;
         }
         let checked = bounds::check_from(&all.lines, JOB_NC, &env, stock.as_ref(), &start)
             .map_err(|e| e.to_string())?;
-        let watch = Geometry::new(&checked, &setup, &env, from);
+        let watch = Geometry::new(&checked, &setup, &env, from, resuming);
         // The top of the travel in the work coordinates in force at the resume point.
         let at = checked.steps.partition_point(|s| s.line <= from);
         let travel_top = match at.checked_sub(1) {
@@ -231,7 +239,7 @@ async fn stages(d: &Arc<Daemon>, id: u64) -> Result<(), Stop> {
             None => lead.safe_z,
         };
         let trace = checked.trace;
-        if from == 0 {
+        if !resuming {
             all.watch = Some(watch);
             return Ok(all);
         }
@@ -263,6 +271,10 @@ async fn stages(d: &Arc<Daemon>, id: u64) -> Result<(), Stop> {
     d.with_store(move |s| s.total(id, total))
         .await
         .map_err(|e| Stop::failed(format!("journal: {e}")))?;
+    if resuming {
+        position::check_before_stream(rec.resume_epoch, &d.link.position_trust())
+            .map_err(|e| Stop::failed(e.to_string()))?;
+    }
     stage(d, id, Stage::Streaming).await?;
     stream_stage(d, id, program).await
 }
@@ -365,9 +377,35 @@ fn write_outputs(map: &DepthMap, dir: &Path) -> Result<(), String> {
         .map_err(|e| e.to_string())
 }
 
-/// Streams through the link and journals progress. An `ok` only means the mill buffered the
-/// line; the link reports executed lines separately and both are kept.
+/// Streams, and when the stream stops short journals where the mill was (a resume compares
+/// the mill with it). The epoch is the one the stream started in: any loss of position
+/// during the job then shows as a different epoch.
 async fn stream_stage(d: &Arc<Daemon>, id: u64, program: super::link::Program) -> Result<(), Stop> {
+    let epoch = d.link.position_trust().epoch;
+    let mut mpos = d.link.status().borrow().mpos;
+    let r = stream_events(d, id, program, &mut mpos).await;
+    if r.is_err() {
+        let position = PositionRecord {
+            mpos,
+            epoch,
+            at_ms: super::journal::now_ms(),
+        };
+        if let Err(e) = d.with_store(move |s| s.stop_position(id, position)).await {
+            tracing::error!("job {id}: could not record where the mill stopped: {e}");
+        }
+    }
+    r
+}
+
+/// Streams through the link and journals progress. An `ok` only means the mill buffered the
+/// line; the link reports executed lines separately and both are kept. `mpos` follows the
+/// mill's machine position at each report.
+async fn stream_events(
+    d: &Arc<Daemon>,
+    id: u64,
+    program: super::link::Program,
+    mpos: &mut Option<[f64; 3]>,
+) -> Result<(), Stop> {
     let (tx, mut rx) = mpsc::channel(256);
     // GRBL answers nothing and moves nothing during a dwell, so the watchdog allows the
     // program's longest one on top.
@@ -396,6 +434,9 @@ async fn stream_stage(d: &Arc<Daemon>, id: u64, program: super::link::Program) -
         };
         if let StreamEvent::Progress { acked, executed } = ev {
             let st = d.link.status().borrow().clone();
+            if st.mpos.is_some() {
+                *mpos = st.mpos;
+            }
             let key = (
                 acked,
                 executed,

@@ -106,8 +106,10 @@ pub struct Geometry {
     hi: [f64; 3],
     env: MachineEnvelope,
     wco: [f64; 3],
-    /// Lines up to this one are not on the path (a resume's lead-in carries its number).
+    /// Lines up to this one were done before the stream (a resume's lead-in carries its number).
     done_before: u64,
+    /// The stream starts with a resume's lead-in, which is not on the program's path.
+    lead_in: bool,
     pub tol: f64,
 }
 
@@ -125,12 +127,14 @@ pub fn tolerance(setup: &MillSetup) -> f64 {
 }
 
 impl Geometry {
-    /// From a program checked from `setup` (its whole file), streamed after `done_before`.
+    /// From a program checked from `setup` (its whole file), streamed after `done_before`,
+    /// behind a resume's lead-in when `lead_in`.
     pub fn new(
         checked: &Checked,
         setup: &MillSetup,
         env: &MachineEnvelope,
         done_before: u64,
+        lead_in: bool,
     ) -> Arc<Geometry> {
         let tol = tolerance(setup);
         let mut lo = setup.mpos;
@@ -163,6 +167,7 @@ impl Geometry {
             env: *env,
             wco: setup.wco,
             done_before,
+            lead_in,
             tol,
         })
     }
@@ -241,7 +246,7 @@ impl Geometry {
         let first_streamed = self.steps.partition_point(|s| s.line <= self.done_before);
         let done = self.steps.partition_point(|s| s.line <= executed);
         let from = done.saturating_sub(planner_blocks);
-        if from <= first_streamed && self.done_before > 0 {
+        if from <= first_streamed && self.lead_in {
             return None;
         }
         let mut to = self.steps.partition_point(|s| s.line <= acked);
@@ -323,7 +328,7 @@ mod tests {
         let mut start = Start::from_setup(&setup).unwrap();
         start.position = Some(setup.mpos);
         let checked = check_from(&lines, "a.nc", &env, None, &start).unwrap();
-        Geometry::new(&checked, &setup, &env, done_before)
+        Geometry::new(&checked, &setup, &env, done_before, done_before > 0)
     }
 
     /// Six lines: down, a square of 10 mm at Z -5 (G54 X -50), up.

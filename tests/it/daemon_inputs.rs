@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
-use isomill::daemon::api::Request;
+use isomill::daemon::api::{Axis, Request};
 use isomill::daemon::client::Client;
 use isomill::daemon::config;
 use isomill::daemon::job::Stage;
@@ -543,8 +543,19 @@ mod fuzz {
             submit,
             prop_oneof![any::<i32>(), Just(i32::MIN), Just(i32::MAX), -101..=101i32]
                 .prop_map(|feed| Request::Override { feed }),
-            (any::<u64>(), any::<Option<u64>>())
-                .prop_map(|(id, from_line)| Request::ResumeJob { id, from_line }),
+            (any::<u64>(), any::<Option<u64>>(), any::<bool>()).prop_map(
+                |(id, from_line, position_confirmed)| Request::ResumeJob {
+                    id,
+                    from_line,
+                    position_confirmed,
+                }
+            ),
+            Just(Request::Home),
+            proptest::collection::vec(
+                prop_oneof![Just(Axis::X), Just(Axis::Y), Just(Axis::Z)],
+                0..6
+            )
+            .prop_map(|axes| Request::Zero { axes }),
             Just(Request::Status),
             Just(Request::Jobs),
             Just(Request::Hold),

@@ -13,6 +13,7 @@ mod daemon_journal;
 mod daemon_link;
 mod daemon_offsets;
 mod daemon_recovery;
+mod daemon_resume;
 mod daemon_serial;
 mod daemon_sim;
 mod depthmap;

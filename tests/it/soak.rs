@@ -163,6 +163,7 @@ fn operator(c: &mut Client) {
             let _ = c.request(&Request::ResumeJob {
                 id: j.id,
                 from_line: None,
+                position_confirmed: false,
             });
         }
     }

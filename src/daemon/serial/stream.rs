@@ -4,6 +4,10 @@
 //! status report that does not fit the program (`daemon::watch`: outside the travel or the
 //! program's extent, off its path, another work offset) holds, resets and fails it the same
 //! way, naming what the report showed.
+//!
+//! The streamer takes its messages from the task's parser, one at a time, and the stream
+//! returns right after the message that ends it: what follows stays in the parser for the
+//! idle loop, and what the idle loop had half received is finished here.
 
 use isomill_protocol::{
     Event as PEvent, HaltReason, MachineState, Program as PProgram, Realtime, Streamer,
@@ -14,7 +18,7 @@ use tokio::sync::mpsc;
 use tokio::time::Instant;
 
 use super::{alarm_text, error_text, override_bytes, write, Ctl, Reader, Task, Writer};
-use crate::daemon::link::{MillCommand, Program, StreamEvent};
+use crate::daemon::link::{LinkError, MillCommand, Program, StreamEvent};
 
 impl Task {
     /// Streams one program. `Err` only when the link itself failed (the job is failed too).
@@ -67,16 +71,15 @@ impl Task {
                     PEvent::LineRejected { line, code } => {
                         if failure.is_none() {
                             // Stop what is already buffered too: hold, wait for Hold:0, reset.
-                            failure = Some((
-                                Some(line as u64),
-                                format!("{} at line {line}", error_text(code)),
-                            ));
+                            // The line goes with the failure, not into its reason.
+                            failure = Some((Some(line as u64), error_text(code)));
                             s.abort();
                         }
                     }
                     PEvent::Alarm { code } => {
                         let reason = format!("{} during the job", alarm_text(code));
                         self.problem(reason.clone());
+                        self.alarm_seen(code);
                         let _ = events.send(fail(acked.last().map(|l| l + 1), reason)).await;
                         return Ok(());
                     }
@@ -118,6 +121,7 @@ impl Task {
                             unacked.len()
                         );
                         self.problem(reason.clone());
+                        self.position_lost("the mill reset by itself during a job".into());
                         let _ = events
                             .send(fail(unacked.first().map(|l| *l as u64), reason))
                             .await;
@@ -152,6 +156,19 @@ impl Task {
                     PEvent::ResetSeen | PEvent::Feedback(_) => {}
                 }
             }
+            // One message at a time, each with its events, so that the stream ends right after
+            // the message that ends it.
+            match self.parser.next() {
+                Ok(Some(m)) => {
+                    s.handle_message(m, now());
+                    continue;
+                }
+                Ok(None) => {}
+                Err(e) => {
+                    tracing::warn!("mill sent garbage: {e}");
+                    continue;
+                }
+            }
             if last_rx.elapsed() > dead {
                 let reason = format!(
                     "no answer from the mill for {} ms: link dead",
@@ -176,7 +193,7 @@ impl Task {
                         let _ = events.send(StreamEvent::LinkLost { line: None, reason: "the port closed during the job".into() }).await;
                         return Err("the port closed (end of file)".into());
                     }
-                    Ok(n) => { last_rx = Instant::now(); s.handle_bytes(&buf[..n], now()); }
+                    Ok(n) => { last_rx = Instant::now(); self.parser.push(&buf[..n]); }
                     Err(e) => {
                         let _ = events.send(StreamEvent::LinkLost { line: None, reason: format!("read: {e}") }).await;
                         return Err(format!("read: {e}"));
@@ -197,6 +214,9 @@ impl Task {
                     Some(Ctl::Setup(reply)) => { let _ = reply.send(Err(crate::daemon::link::LinkError::Busy("a program is streaming".into()))); }
                     Some(Ctl::Stream { events: other, .. }) => {
                         let _ = other.try_send(fail(None, "a program is already streaming".into()));
+                    }
+                    Some(Ctl::Operate { reply, .. }) => {
+                        let _ = reply.send(Err(LinkError::Busy("a program is streaming".into())));
                     }
                 },
                 _ = events.closed() => {
