@@ -248,22 +248,14 @@ fn deeper(cut: &HeightField, reference: &HeightField) -> f64 {
 
 /// Line noise on the wire: whatever the outcome, the cut is checked. A completed job must cut
 /// like a fault-free one; a stopped one may be deeper only by the detection bound
-/// (`daemon::watch`): a damaged line is seen at the first status report taken while the tool
-/// is off the program's path by more than the tolerance, so before the hold it moves at most
-/// one report interval T and then stops in v²/2a. Along Z that is `v_z·T + v_z²/(2·a_z)`
-/// (the sim's `$112` and `$122`), plus the tolerance, plus the program's own Z range for a
-/// sideways excursion at cutting depth. T is taken as ten times the 20 ms status interval
-/// (a loaded machine answers late), in simulated seconds at the time scale used.
+/// (`daemon::watch`, [`super::common::detection_bound`]): a damaged line is seen at the first
+/// status report taken while the tool is off the program's path by more than the tolerance,
+/// so before the hold it moves at most one report interval and then stops.
 #[test]
 fn line_noise_never_cuts_wrong() {
     const TIME_SCALE: f64 = 2.0;
     let reference = reference_cut();
-    let settings = isomill_sim::settings::Settings::default();
-    let v_z = settings.max_rate(2) / 60.0;
-    let a_z = settings.accel(2);
-    let t = 10.0 * 0.020 * TIME_SCALE;
-    let z_range = 1.6;
-    let bound = 0.02 + v_z * t + v_z * v_z / (2.0 * a_z) + z_range;
+    let bound = super::common::detection_bound(TIME_SCALE);
     eprintln!("line noise: detection bound {bound:.2} mm");
     for faults in [
         "corrupt-rx=0.001,drop-rx=0.001,corrupt-tx=0.001,seed=1",

@@ -10,7 +10,9 @@
 //!   - no journal is lost: every job directory's journal reads, and the daemon lists every
 //!     job submitted;
 //!   - the cut never goes deeper than an uninterrupted run's by more than
-//!     `ISOMILL_SOAK_GOUGE_MM` (default 0.5 mm, two cells);
+//!     `ISOMILL_SOAK_GOUGE_MM` (default: the stream watch's detection bound at the soak's
+//!     mill clock, [`super::common::detection_bound`]; the mill runs at twice real time, so
+//!     that a status report comes every few sim-milliseconds as on a real link);
 //!   - the daemon answers.
 
 use std::io::Write;
@@ -38,21 +40,8 @@ fn env_f64(name: &str, default: f64) -> f64 {
         .unwrap_or(default)
 }
 
-fn program() -> String {
-    let mut s = String::from("G21 G90 G94\nG0 Z-2\nG0 X-25 Y-25\nS10000 M3\nG4 P0.5\n");
-    s.push_str("G1 Z-6 F600\nF1500\n");
-    for row in 0..21 {
-        let y = -25.0 + row as f64;
-        for c in 0..=20 {
-            let c = if row % 2 == 0 { c } else { 20 - c };
-            let x = -25.0 + c as f64;
-            let z = -7.0 + 0.8 * (x * 0.3).sin() * (y * 0.2).cos();
-            s.push_str(&format!("G1 X{x:.3} Y{y:.3} Z{z:.3}\n"));
-        }
-    }
-    s.push_str("G0 Z-2\nM5\n");
-    s
-}
+/// The faulty mill's clock: sim seconds per wall second.
+const MILL_TIME_SCALE: f64 = 2.0;
 
 fn spawn_sim(root: &Path, time_scale: f64, faults: &str) -> SimHandle {
     let mut cfg = SimConfig::new(root.join("mill"));
@@ -175,13 +164,17 @@ fn operator(c: &mut Client) {
 fn fault_soak() {
     let secs = env_f64("ISOMILL_SOAK_SECS", 60.0);
     let seed = env_f64("ISOMILL_SOAK_SEED", 1.0) as u64;
-    let bound = env_f64("ISOMILL_SOAK_GOUGE_MM", 2.0 * CELL);
+    let bound = env_f64(
+        "ISOMILL_SOAK_GOUGE_MM",
+        super::common::detection_bound(MILL_TIME_SCALE),
+    );
+    eprintln!("soak: gouge bound {bound:.2} mm");
     let mut rng = Pcg64::seed_from_u64(seed);
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path();
     std::fs::create_dir_all(root.join("in")).unwrap();
     let nc = root.join("in/job.nc");
-    std::fs::write(&nc, program()).unwrap();
+    std::fs::write(&nc, super::daemon_sim::program()).unwrap();
     let config = root.join("isomill.toml");
     std::fs::write(
         &config,
@@ -235,7 +228,7 @@ fn fault_soak() {
         }
     };
     let mut spec = faults(&mut rng);
-    let mut sim = spawn_sim(root, 20.0, &spec);
+    let mut sim = spawn_sim(root, MILL_TIME_SCALE, &spec);
     let mut daemon = serve(&config, &log);
     let mut c = connect(&socket);
     while start.elapsed().as_secs_f64() < secs {
@@ -277,7 +270,7 @@ fn fault_soak() {
                 sim_losses += 1;
                 std::thread::sleep(Duration::from_millis(rng.random_range(0..500)));
                 spec = faults(&mut rng);
-                sim = spawn_sim(root, 20.0, &spec);
+                sim = spawn_sim(root, MILL_TIME_SCALE, &spec);
             }
             _ => {}
         }

@@ -102,3 +102,19 @@ pub fn submit_gcode(c: &mut isomill::daemon::client::Client, nc: PathBuf) -> u64
         .unwrap();
     r["job"]["id"].as_u64().expect("submitted")
 }
+
+/// The stream watch's detection bound (`daemon::watch`) for the raster of
+/// `daemon_sim::program` on the software mill at `time_scale`, with the daemon polling status
+/// every 20 ms: how much deeper than a fault-free cut a damaged line may cut before a status
+/// report shows it. Along Z that is `v_z·T + v_z²/(2·a_z)` (the sim's `$112` and `$122`), plus
+/// the watch's tolerance (at most 0.02 mm), plus the program's own Z range (1.6 mm) for a
+/// sideways excursion at cutting depth. T is ten poll intervals (a loaded machine answers
+/// late), in simulated seconds.
+pub fn detection_bound(time_scale: f64) -> f64 {
+    let settings = isomill_sim::settings::Settings::default();
+    let v_z = settings.max_rate(2) / 60.0;
+    let a_z = settings.accel(2);
+    let t = 10.0 * 0.020 * time_scale;
+    let z_range = 1.6;
+    0.02 + v_z * t + v_z * v_z / (2.0 * a_z) + z_range
+}
