@@ -385,6 +385,7 @@ async fn stream_stage(d: &Arc<Daemon>, id: u64, program: super::link::Program) -
     let mut mpos = d.link.status().borrow().mpos;
     let r = stream_events(d, id, program, &mut mpos).await;
     if r.is_err() {
+        let mpos = settled_position(d, mpos).await;
         let position = PositionRecord {
             mpos,
             epoch,
@@ -396,6 +397,38 @@ async fn stream_stage(d: &Arc<Daemon>, id: u64, program: super::link::Program) -
     }
     r
 }
+
+/// Where the mill comes to rest after a stream stopped short: the last report of a stream
+/// may come before the hold's deceleration ends. Follows the status until two reports agree
+/// on a machine position with the mill Idle or in Alarm, for at most `SETTLE_WAIT` (a feed
+/// hold from GRBL's fastest default rate stops well within it); a link that went away leaves
+/// the last position it reported.
+async fn settled_position(d: &Daemon, mut mpos: Option<[f64; 3]>) -> Option<[f64; 3]> {
+    let deadline = tokio::time::Instant::now() + SETTLE_WAIT;
+    let mut rx = d.link.status();
+    let mut previous = None;
+    loop {
+        let st = rx.borrow_and_update().clone();
+        if !st.connected {
+            return mpos;
+        }
+        if st.mpos.is_some() {
+            mpos = st.mpos;
+        }
+        let at_rest = st.state == "Idle" || st.state.starts_with("Alarm");
+        if at_rest && st.mpos.is_some() && previous == st.mpos {
+            return mpos;
+        }
+        previous = st.mpos;
+        match tokio::time::timeout_at(deadline, rx.changed()).await {
+            Ok(Ok(())) => {}
+            _ => return mpos,
+        }
+    }
+}
+
+/// How long a stream's end may take to come to rest.
+const SETTLE_WAIT: Duration = Duration::from_secs(5);
 
 /// Streams through the link and journals progress. An `ok` only means the mill buffered the
 /// line; the link reports executed lines separately and both are kept. `mpos` follows the
