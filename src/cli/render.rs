@@ -93,8 +93,9 @@ pub struct ShadeArgs {
     /// Also write a shaded 8-bit grey PNG here.
     #[arg(long = "shade", value_name = "PNG")]
     pub png: Option<PathBuf>,
-    /// Shading of the PNG: gradient (analytic normals), zbuffer (depths, discontinuity-aware)
-    /// or zbuffer-central (depths, plain central differences).
+    /// Shading of the PNG: gradient (analytic normals), zbuffer (depths, the paper's
+    /// discontinuity handling), zbuffer-isomill (depths, isomill's variant of it) or
+    /// zbuffer-central (depths, plain central differences).
     #[arg(long, value_name = "NAME", default_value = "gradient")]
     pub shading: Shading,
     /// Direction towards the light (default: towards the viewer).

@@ -121,8 +121,10 @@ fn zbuffer_ignores_a_depth_step_that_central_differences_smear() {
     let map = map_of(40, 10, 0.5, |u, _| {
         Some((if u < 10.0 { 10.0 } else { 30.0 }, DVec3::Z))
     });
-    let zb = shade::shade(&map, &opts(Shading::ZBuffer)).unwrap();
-    assert!(zb.iter().all(|&i| i == 1.0), "{zb:?}");
+    for s in [Shading::ZBuffer, Shading::ZBufferIsomill] {
+        let zb = shade::shade(&map, &opts(s)).unwrap();
+        assert!(zb.iter().all(|&i| i == 1.0), "{s}: {zb:?}");
+    }
     let central = shade::shade(&map, &opts(Shading::ZBufferCentral)).unwrap();
     for r in 0..10 {
         // Columns 19 and 20 straddle the step (u = 9.5 and 10.0).
@@ -144,7 +146,12 @@ fn all_shadings_agree_on_a_tilted_plane() {
     let normal = DVec3::new(t.sin(), 0.0, t.cos());
     let map = map_of(12, 8, 0.5, |u, _| Some((10.0 + t.tan() * u, normal)));
     let want = AMBIENT + (1.0 - AMBIENT) * t.cos();
-    for s in [Shading::Gradient, Shading::ZBuffer, Shading::ZBufferCentral] {
+    for s in [
+        Shading::Gradient,
+        Shading::ZBuffer,
+        Shading::ZBufferIsomill,
+        Shading::ZBufferCentral,
+    ] {
         let img = shade::shade(&map, &opts(s)).unwrap();
         for (i, &v) in img.iter().enumerate() {
             assert!(
@@ -173,7 +180,12 @@ fn normal_signs_follow_the_frame() {
         ),
     ];
     for (map, n) in cases {
-        for s in [Shading::Gradient, Shading::ZBuffer, Shading::ZBufferCentral] {
+        for s in [
+            Shading::Gradient,
+            Shading::ZBuffer,
+            Shading::ZBufferIsomill,
+            Shading::ZBufferCentral,
+        ] {
             let o = ShadeOptions {
                 light: Some(n),
                 ..opts(s)

@@ -4,8 +4,11 @@
 //! - `gradient`: the analytic normals stored in the depth-map (from the interpolant's
 //!   gradient at the hit);
 //! - `zbuffer`: normals rebuilt from the depths alone, with the discontinuity handling of the
-//!   paper's Appendix A ([`zbuffer`] documents the nine cases);
-//! - `zbuffer-central`: normals from plain central differences, for comparison.
+//!   paper's Fig. 10 and Appendix A ([`zbuffer`] documents the nine cases);
+//! - `zbuffer-isomill`: the same from depths, by isomill's variant of the nine cases, for
+//!   comparison;
+//! - `zbuffer-central`: normals from plain central differences (the paper's Fig. 9(a)), for
+//!   comparison.
 //!
 //! Lighting is Lambert plus ambient, `I = a + (1 − a)·max(0, n·l)`, with `l` the unit
 //! direction towards a distant light, by default the viewer (`l = −view`), so `I` lies in
@@ -28,7 +31,7 @@ use thiserror::Error;
 
 use crate::depthmap::DepthMap;
 use crate::image::ImageError;
-pub use zbuffer::{AxisSlope, Case, ZBufferParams};
+pub use zbuffer::{AxisSlope, Case, IsomillCase, IsomillSlope, ZBufferParams};
 
 /// Where the normals come from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -36,8 +39,10 @@ pub enum Shading {
     /// The depth-map's analytic normals.
     #[default]
     Gradient,
-    /// Normals from depths with the nine-case discontinuity handling.
+    /// Normals from depths with the paper's nine-case discontinuity handling.
     ZBuffer,
+    /// Normals from depths with isomill's variant of the nine cases.
+    ZBufferIsomill,
     /// Normals from plain central differences of depths.
     ZBufferCentral,
 }
@@ -47,6 +52,7 @@ impl fmt::Display for Shading {
         f.write_str(match self {
             Shading::Gradient => "gradient",
             Shading::ZBuffer => "zbuffer",
+            Shading::ZBufferIsomill => "zbuffer-isomill",
             Shading::ZBufferCentral => "zbuffer-central",
         })
     }
@@ -58,9 +64,10 @@ impl FromStr for Shading {
         match s {
             "gradient" => Ok(Shading::Gradient),
             "zbuffer" => Ok(Shading::ZBuffer),
+            "zbuffer-isomill" => Ok(Shading::ZBufferIsomill),
             "zbuffer-central" => Ok(Shading::ZBufferCentral),
             _ => Err(format!(
-                "unknown shading `{s}` (gradient, zbuffer, zbuffer-central)"
+                "unknown shading `{s}` (gradient, zbuffer, zbuffer-isomill, zbuffer-central)"
             )),
         }
     }
@@ -110,13 +117,23 @@ pub fn normal_from_slopes(map: &DepthMap, sx: f64, sy: f64) -> DVec3 {
     (map.right * sx + map.down * sy - map.view).normalize()
 }
 
-/// The depth-derived normal of pixel (c, r), or `None` for a miss. `central` picks plain
-/// central differences instead of the nine cases.
+/// How [`zbuffer_normal`] turns depths into slopes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DepthSlopes {
+    /// The paper's nine cases ([`zbuffer::axis_slope`]).
+    Paper,
+    /// Isomill's variant of them ([`zbuffer::axis_slope_isomill`]).
+    Isomill,
+    /// Plain central differences ([`zbuffer::central_slope`]).
+    Central,
+}
+
+/// The depth-derived normal of pixel (c, r), or `None` for a miss.
 pub fn zbuffer_normal(
     map: &DepthMap,
     c: usize,
     r: usize,
-    central: bool,
+    slopes: DepthSlopes,
     params: &ZBufferParams,
 ) -> Option<DVec3> {
     let z = |c: Option<usize>, r: Option<usize>| match (c, r) {
@@ -130,17 +147,12 @@ pub fn zbuffer_normal(
     let (left, right) = (z(c.checked_sub(1), Some(r)), z(Some(c + 1), Some(r)));
     let (up, down) = (z(Some(c), r.checked_sub(1)), z(Some(c), Some(r + 1)));
     let ps = map.pixel_size;
-    let (sx, sy) = if central {
-        (
-            zbuffer::central_slope(left, zc, right, ps),
-            zbuffer::central_slope(up, zc, down, ps),
-        )
-    } else {
-        (
-            zbuffer::axis_slope(left, zc, right, ps, params).slope,
-            zbuffer::axis_slope(up, zc, down, ps, params).slope,
-        )
+    let slope = |b: f32, f: f32| match slopes {
+        DepthSlopes::Paper => zbuffer::axis_slope(b, zc, f, ps, params).slope,
+        DepthSlopes::Isomill => zbuffer::axis_slope_isomill(b, zc, f, ps, params).slope,
+        DepthSlopes::Central => zbuffer::central_slope(b, zc, f, ps),
     };
+    let (sx, sy) = (slope(left, right), slope(up, down));
     Some(normal_from_slopes(map, sx, sy))
 }
 
@@ -199,8 +211,15 @@ pub fn shade(map: &DepthMap, opts: &ShadeOptions) -> Result<Vec<f32>, ShadeError
                         // A zero normal means the renderer had no gradient: ambient only.
                         (n.length() > 0.0).then(|| n.normalize())
                     }
-                    Shading::ZBuffer => zbuffer_normal(map, c, r, false, &opts.zbuffer),
-                    Shading::ZBufferCentral => zbuffer_normal(map, c, r, true, &opts.zbuffer),
+                    Shading::ZBuffer => {
+                        zbuffer_normal(map, c, r, DepthSlopes::Paper, &opts.zbuffer)
+                    }
+                    Shading::ZBufferIsomill => {
+                        zbuffer_normal(map, c, r, DepthSlopes::Isomill, &opts.zbuffer)
+                    }
+                    Shading::ZBufferCentral => {
+                        zbuffer_normal(map, c, r, DepthSlopes::Central, &opts.zbuffer)
+                    }
                 };
                 let i = normal.map_or(opts.ambient, |n| lambert(n, light, opts.ambient));
                 *px = i.clamp(0.0, 1.0) as f32;
@@ -232,4 +251,24 @@ pub fn write_shaded_png(
     let intensity = shade(map, opts)?;
     crate::image::write_png_gray8(path, map.width, map.height, &to_gray8(&intensity))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shading_names_round_trip() {
+        for s in [
+            Shading::Gradient,
+            Shading::ZBuffer,
+            Shading::ZBufferIsomill,
+            Shading::ZBufferCentral,
+        ] {
+            assert_eq!(s.to_string().parse::<Shading>(), Ok(s));
+        }
+        assert_eq!("zbuffer-isomill".parse(), Ok(Shading::ZBufferIsomill));
+        let e = "zbuffer-paper".parse::<Shading>().unwrap_err();
+        assert!(e.contains("zbuffer-isomill"), "{e}");
+    }
 }
