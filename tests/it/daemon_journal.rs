@@ -6,14 +6,14 @@ use isomill::daemon::job::{JobSource, Stage};
 use isomill::daemon::journal::{Journal, JournalError, JOURNAL_FILE};
 use isomill::daemon::store::{Store, StoreError, JOB_NC};
 
-fn gcode(dir: &Path, lines: usize) -> PathBuf {
+pub(super) fn gcode(dir: &Path, lines: usize) -> PathBuf {
     let p = dir.join("part.nc");
     let text: String = (0..lines).map(|i| format!("G1 X-{i} F100\n")).collect();
     std::fs::write(&p, text).unwrap();
     p
 }
 
-fn submit(store: &mut Store, path: &Path) -> u64 {
+pub(super) fn submit(store: &mut Store, path: &Path) -> u64 {
     store
         .submit(
             "part".into(),
@@ -25,7 +25,7 @@ fn submit(store: &mut Store, path: &Path) -> u64 {
         .id
 }
 
-fn stream_to(store: &mut Store, id: u64, acked: u64, executed: u64) {
+pub(super) fn stream_to(store: &mut Store, id: u64, acked: u64, executed: u64) {
     store.stage(id, Stage::Checking, None, None).unwrap();
     store.total(id, 100).unwrap();
     store.stage(id, Stage::Streaming, None, None).unwrap();

@@ -117,43 +117,6 @@ fn a_link_that_never_comes_fails_the_job_with_the_reason() {
     d.stop();
 }
 
-/// A daemon child process, killed with SIGKILL on drop; its log goes to a file.
-struct Child(std::process::Child);
-
-impl Drop for Child {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn serve_child(config: &Path, log: &Path) -> Child {
-    Child(
-        std::process::Command::new(env!("CARGO_BIN_EXE_isomill"))
-            .arg("serve")
-            .arg("--config")
-            .arg(config)
-            .env("RUST_LOG", "info")
-            .stdout(std::process::Stdio::null())
-            .stderr(std::fs::File::create(log).unwrap())
-            .spawn()
-            .unwrap(),
-    )
-}
-
-fn connect_retry(socket: &Path) -> Client {
-    for _ in 0..500 {
-        if let Ok(mut c) = Client::unix(socket) {
-            c.set_timeout(Some(Duration::from_secs(30))).unwrap();
-            if c.request(&Request::Status).is_ok() {
-                return c;
-            }
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    panic!("the daemon did not come up on {}", socket.display());
-}
-
 #[test]
 fn a_restart_mid_move_reports_the_alarm_it_finds() {
     let dir = tempfile::tempdir().unwrap();
@@ -171,8 +134,8 @@ fn a_restart_mid_move_reports_the_alarm_it_finds() {
     let nc = root.join("in/job.nc");
     std::fs::write(&nc, text).unwrap();
     let socket = root.join("api.sock");
-    let child = serve_child(&config, &root.join("first.log"));
-    let mut c = connect_retry(&socket);
+    let child = super::common::serve_child(&config, Some(&root.join("first.log")));
+    let mut c = super::common::connect_when_up(&socket, Duration::from_secs(10));
     wait_status(&mut c, "the mill came up", |st| {
         st["mill"]["state"] == "Idle"
     });
@@ -183,8 +146,8 @@ fn a_restart_mid_move_reports_the_alarm_it_finds() {
     drop(c);
     drop(child);
     let log = root.join("second.log");
-    let _child = serve_child(&config, &log);
-    let mut c = connect_retry(&socket);
+    let _child = super::common::serve_child(&config, Some(&log));
+    let mut c = super::common::connect_when_up(&socket, Duration::from_secs(10));
     wait_status(&mut c, "the mill connected", |st| {
         st["mill"]["connected"] == true && st["mill"]["state"] != "Disconnected"
     });

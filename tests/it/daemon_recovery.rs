@@ -4,35 +4,11 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use isomill::daemon::job::{JobSource, Stage};
+use isomill::daemon::job::Stage;
 use isomill::daemon::journal::{Journal, JOURNAL_FILE};
 use isomill::daemon::store::Store;
 
-fn gcode(dir: &Path, lines: usize) -> PathBuf {
-    let p = dir.join("part.nc");
-    let text: String = (0..lines).map(|i| format!("G1 X-{i} F100\n")).collect();
-    std::fs::write(&p, text).unwrap();
-    p
-}
-
-fn submit(store: &mut Store, path: &Path) -> u64 {
-    store
-        .submit(
-            "part".into(),
-            JobSource::Gcode { path: path.into() },
-            None,
-            0,
-        )
-        .unwrap()
-        .id
-}
-
-fn stream_to(store: &mut Store, id: u64, acked: u64, executed: u64) {
-    store.stage(id, Stage::Checking, None, None).unwrap();
-    store.total(id, 100).unwrap();
-    store.stage(id, Stage::Streaming, None, None).unwrap();
-    store.progress(id, acked, executed).unwrap();
-}
+use super::daemon_journal::{gcode, stream_to, submit};
 
 /// A store with job `a` streaming and job `b` queued behind it.
 fn streaming_and_queued(data: &Path, nc: &Path) -> (Store, u64, u64) {

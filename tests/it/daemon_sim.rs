@@ -318,42 +318,6 @@ fn a_program_leaving_the_travel_is_refused_before_any_motion() {
     );
 }
 
-/// A daemon child process, killed with SIGKILL on drop.
-struct Child(std::process::Child);
-
-impl Drop for Child {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn serve_child(config: &Path) -> Child {
-    Child(
-        std::process::Command::new(env!("CARGO_BIN_EXE_isomill"))
-            .arg("serve")
-            .arg("--config")
-            .arg(config)
-            .stdout(std::process::Stdio::null())
-            .stderr(std::process::Stdio::null())
-            .spawn()
-            .unwrap(),
-    )
-}
-
-fn connect_retry(socket: &Path) -> Client {
-    for _ in 0..500 {
-        if let Ok(mut c) = Client::unix(socket) {
-            c.set_timeout(Some(Duration::from_secs(30))).unwrap();
-            if c.request(&Request::Status).is_ok() {
-                return c;
-            }
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    panic!("the daemon did not come up on {}", socket.display());
-}
-
 #[test]
 fn sigkill_mid_job_leaves_it_interrupted_with_its_progress() {
     let dir = tempfile::tempdir().unwrap();
@@ -382,8 +346,8 @@ fn sigkill_mid_job_leaves_it_interrupted_with_its_progress() {
     let nc = root.join("in/job.nc");
     std::fs::write(&nc, program()).unwrap();
     let socket = root.join("api.sock");
-    let child = serve_child(&config);
-    let mut c = connect_retry(&socket);
+    let child = super::common::serve_child(&config, None);
+    let mut c = super::common::connect_when_up(&socket, Duration::from_secs(10));
     let mut idle = false;
     for _ in 0..500 {
         let st = c.request(&Request::Status).unwrap();
@@ -420,8 +384,8 @@ fn sigkill_mid_job_leaves_it_interrupted_with_its_progress() {
     let seen = seen.unwrap_or_else(|| panic!("the job got going: {last}"));
     drop(c);
     drop(child);
-    let _child = serve_child(&config);
-    let mut c = connect_retry(&socket);
+    let _child = super::common::serve_child(&config, None);
+    let mut c = super::common::connect_when_up(&socket, Duration::from_secs(10));
     let jobs: Vec<JobRecord> =
         serde_json::from_value(c.request(&Request::Jobs).unwrap()["jobs"].clone()).unwrap();
     let job = jobs.iter().find(|j| j.id == id).unwrap();

@@ -63,46 +63,6 @@ fn gouge(cut: &HeightField, reference: &HeightField) -> f64 {
         .fold(0.0, f64::max)
 }
 
-struct Child(std::process::Child);
-
-impl Drop for Child {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn serve(config: &Path, log: &Path) -> Child {
-    let log = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(log)
-        .unwrap();
-    Child(
-        std::process::Command::new(env!("CARGO_BIN_EXE_isomill"))
-            .arg("serve")
-            .arg("--config")
-            .arg(config)
-            .stdout(std::process::Stdio::null())
-            .stderr(log)
-            .spawn()
-            .unwrap(),
-    )
-}
-
-fn connect(socket: &Path) -> Client {
-    for _ in 0..1500 {
-        if let Ok(mut c) = Client::unix(socket) {
-            c.set_timeout(Some(Duration::from_secs(30))).unwrap();
-            if c.request(&Request::Status).is_ok() {
-                return c;
-            }
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    panic!("the daemon does not answer on {}", socket.display());
-}
-
 fn jobs(c: &mut Client) -> Vec<JobRecord> {
     serde_json::from_value(c.request(&Request::Jobs).unwrap()["jobs"].clone()).unwrap()
 }
@@ -194,8 +154,8 @@ fn fault_soak() {
     // The cut of one uninterrupted, fault-free run.
     let reference = {
         let sim = spawn_sim(root, 0.0, "");
-        let d = serve(&config, &log);
-        let mut c = connect(&socket);
+        let d = super::common::serve_child(&config, Some(&log));
+        let mut c = super::common::connect_when_up(&socket, Duration::from_secs(30));
         let id = super::common::submit_gcode(&mut c, nc.clone());
         let end = wait_end(&mut c, id);
         assert_eq!(end.stage, Stage::Done, "{:?}", end.reason);
@@ -229,8 +189,8 @@ fn fault_soak() {
     };
     let mut spec = faults(&mut rng);
     let mut sim = spawn_sim(root, MILL_TIME_SCALE, &spec);
-    let mut daemon = serve(&config, &log);
-    let mut c = connect(&socket);
+    let mut daemon = super::common::serve_child(&config, Some(&log));
+    let mut c = super::common::connect_when_up(&socket, Duration::from_secs(30));
     while start.elapsed().as_secs_f64() < secs {
         for _ in 0..rng.random_range(1..3) {
             super::common::submit_gcode(&mut c, nc.clone());
@@ -251,8 +211,8 @@ fn fault_soak() {
                 let on_disk = journals_readable(&data);
                 assert_eq!(on_disk, submitted_dirs(&data), "a job directory vanished");
                 std::thread::sleep(Duration::from_millis(rng.random_range(0..300)));
-                daemon = serve(&config, &log);
-                c = connect(&socket);
+                daemon = super::common::serve_child(&config, Some(&log));
+                c = super::common::connect_when_up(&socket, Duration::from_secs(30));
                 let listed = jobs(&mut c);
                 assert_eq!(listed.len(), on_disk, "every job listed after a crash");
                 let interrupted = listed.iter().any(|j| {

@@ -118,3 +118,61 @@ pub fn detection_bound(time_scale: f64) -> f64 {
     let z_range = 1.6;
     0.02 + v_z * t + v_z * v_z / (2.0 * a_z) + z_range
 }
+
+/// An `isomill serve` child process, killed with SIGKILL on drop (a crash, as far as the
+/// daemon can tell).
+pub struct ServeChild(std::process::Child);
+
+impl Drop for ServeChild {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Starts `isomill serve --config config`, its log (at `info`) appended to `log` when given.
+pub fn serve_child(config: &std::path::Path, log: Option<&std::path::Path>) -> ServeChild {
+    use std::process::{Command, Stdio};
+    let stderr = match log {
+        Some(p) => Stdio::from(
+            std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(p)
+                .unwrap(),
+        ),
+        None => Stdio::null(),
+    };
+    ServeChild(
+        Command::new(env!("CARGO_BIN_EXE_isomill"))
+            .arg("serve")
+            .arg("--config")
+            .arg(config)
+            .env("RUST_LOG", "info")
+            .stdout(Stdio::null())
+            .stderr(stderr)
+            .spawn()
+            .unwrap(),
+    )
+}
+
+/// A client of the daemon on `socket` once it answers, trying every 20 ms for `patience`.
+pub fn connect_when_up(
+    socket: &std::path::Path,
+    patience: std::time::Duration,
+) -> isomill::daemon::client::Client {
+    use isomill::daemon::api::Request;
+    use isomill::daemon::client::Client;
+    let until = std::time::Instant::now() + patience;
+    while std::time::Instant::now() < until {
+        if let Ok(mut c) = Client::unix(socket) {
+            c.set_timeout(Some(std::time::Duration::from_secs(30)))
+                .unwrap();
+            if c.request(&Request::Status).is_ok() {
+                return c;
+            }
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    panic!("the daemon does not answer on {}", socket.display());
+}
