@@ -8,6 +8,7 @@ pub mod cli;
 pub mod cutcheck;
 pub mod daemon;
 pub mod depthmap;
+pub mod fill;
 pub mod fsutil;
 pub mod image;
 pub mod render;

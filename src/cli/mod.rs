@@ -25,6 +25,7 @@ pub mod client;
 pub mod demo;
 pub mod demo_daemon;
 mod demo_job;
+pub mod fill;
 pub mod info;
 pub mod phantom;
 pub mod render;
@@ -59,6 +60,8 @@ pub enum Command {
     Demo(demo::DemoArgs),
     /// Plan a gouge-free GRBL toolpath from a depth-map EXR.
     Toolpath(Box<toolpath::ToolpathArgs>),
+    /// Fill a defect in a depth-map from its rim (the prosthesis surface).
+    Fill(Box<fill::FillArgs>),
     /// Describe a volume (or DICOM folder): geometry, values, histogram, a suggested iso-value.
     Info(info::InfoArgs),
     /// Run the mill daemon (job queue, journal, API socket).
@@ -100,5 +103,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Serve(a) => serve::run(a),
         Command::Client(c) => client::run(c),
         Command::Toolpath(a) => toolpath::run(*a),
+        Command::Fill(a) => fill::run(*a),
     }
 }

@@ -7,7 +7,7 @@ use exr::prelude::*;
 use glam::DVec3;
 use std::result::Result;
 
-use super::{attr, bad_attr, channel, DepthMap, DepthMapError};
+use super::{attr, bad_attr, channel, DepthMap, DepthMapError, Extras};
 
 /// Errors while the temporary file is being produced, before they get the user's path.
 enum WriteFail {
@@ -38,16 +38,34 @@ fn v3f(v: DVec3) -> AttributeValue {
     AttributeValue::FloatVec3((v.x as f32, v.y as f32, v.z as f32))
 }
 
-pub(super) fn write(map: &DepthMap, path: &Path) -> Result<(), DepthMapError> {
+pub(super) fn write(map: &DepthMap, extras: &Extras, path: &Path) -> Result<(), DepthMapError> {
     map.validate(path)?;
+    if let Some((name, v)) = extras
+        .channels
+        .iter()
+        .find(|(_, v)| v.len() != map.z.len())
+    {
+        return Err(DepthMapError::Shape {
+            path: path.to_path_buf(),
+            message: format!(
+                "extra channel `{name}` has {} samples for {} pixels",
+                v.len(),
+                map.z.len()
+            ),
+        });
+    }
 
     let column = |k: usize| map.normal.iter().map(|n| n[k]).collect::<Vec<f32>>();
-    let channels = SmallVec::from_vec(vec![
+    let mut channels = vec![
         AnyChannel::new(channel::Z, FlatSamples::F32(map.z.clone())),
         AnyChannel::new(channel::NX, FlatSamples::F32(column(0))),
         AnyChannel::new(channel::NY, FlatSamples::F32(column(1))),
         AnyChannel::new(channel::NZ, FlatSamples::F32(column(2))),
-    ]);
+    ];
+    for (name, v) in &extras.channels {
+        channels.push(AnyChannel::new(name.as_str(), FlatSamples::F32(v.clone())));
+    }
+    let channels = SmallVec::from_vec(channels);
 
     let mut attributes = LayerAttributes::default();
     let other = &mut attributes.other;
@@ -64,6 +82,16 @@ pub(super) fn write(map: &DepthMap, path: &Path) -> Result<(), DepthMapError> {
     let interpolant = Text::new_or_none(&map.interpolant)
         .ok_or_else(|| bad_attr(path, attr::INTERPOLANT, "cannot be stored as EXR text"))?;
     put(attr::INTERPOLANT, AttributeValue::Text(interpolant));
+    for (name, v) in &extras.floats {
+        put(name, AttributeValue::F32(*v));
+    }
+    for (name, v) in &extras.texts {
+        let t = Text::new_or_none(v).ok_or_else(|| DepthMapError::Shape {
+            path: path.to_path_buf(),
+            message: format!("attribute `{name}` cannot be stored as EXR text"),
+        })?;
+        put(name, AttributeValue::Text(t));
+    }
 
     let encoding = Encoding {
         compression: Compression::ZIP16,
@@ -148,7 +176,7 @@ impl Attributes<'_> {
     }
 }
 
-pub(super) fn read(path: &Path) -> Result<DepthMap, DepthMapError> {
+pub(super) fn read(path: &Path) -> Result<(DepthMap, Extras), DepthMapError> {
     let image = exr::prelude::read()
         .no_deep_data()
         .largest_resolution_level()
@@ -229,5 +257,43 @@ pub(super) fn read(path: &Path) -> Result<DepthMap, DepthMapError> {
         tolerance,
     };
     map.validate(path)?;
-    Ok(map)
+
+    // Anything beyond the file form: `isomill:` attributes and channels other stages added.
+    let known_attr = [
+        attr::PIXEL_SIZE,
+        attr::ORIGIN,
+        attr::RIGHT,
+        attr::DOWN,
+        attr::VIEW,
+        attr::ISO,
+        attr::INTERPOLANT,
+        attr::TOLERANCE,
+    ];
+    let mut extras = Extras::default();
+    let mut named: Vec<_> = layer.attributes.other.iter().collect();
+    named.sort_by_key(|(k, _)| k.to_string());
+    for (k, v) in named {
+        let k = k.to_string();
+        if !k.starts_with("isomill:") || known_attr.contains(&k.as_str()) {
+            continue;
+        }
+        match v {
+            AttributeValue::F32(x) => extras.floats.push((k, *x)),
+            AttributeValue::Text(t) => extras.texts.push((k, t.to_string())),
+            _ => {}
+        }
+    }
+    let known_channel = [channel::Z, channel::NX, channel::NY, channel::NZ];
+    for c in &layer.channel_data.list {
+        let name = c.name.to_string();
+        if known_channel.contains(&name.as_str()) {
+            continue;
+        }
+        if let FlatSamples::F32(v) = &c.sample_data {
+            if v.len() == width * height {
+                extras.channels.push((name, v.clone()));
+            }
+        }
+    }
+    Ok((map, extras))
 }

@@ -73,6 +73,36 @@ pub struct DepthMap {
     pub tolerance: f32,
 }
 
+/// What a later stage adds to a depth-map file beyond the file form (e.g. the fill's
+/// attributes and defect mask), kept in name order on reading.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Extras {
+    pub floats: Vec<(String, f32)>,
+    pub texts: Vec<(String, String)>,
+    /// One sample per pixel, row-major.
+    pub channels: Vec<(String, Vec<f32>)>,
+}
+
+impl Extras {
+    pub fn float(&self, name: &str) -> Option<f32> {
+        self.floats.iter().find(|(k, _)| k == name).map(|(_, v)| *v)
+    }
+
+    pub fn text(&self, name: &str) -> Option<&str> {
+        self.texts
+            .iter()
+            .find(|(k, _)| k == name)
+            .map(|(_, v)| v.as_str())
+    }
+
+    pub fn channel(&self, name: &str) -> Option<&[f32]> {
+        self.channels
+            .iter()
+            .find(|(k, _)| k == name)
+            .map(|(_, v)| v.as_slice())
+    }
+}
+
 /// Attribute names of the file form (module doc).
 pub mod attr {
     pub const PIXEL_SIZE: &str = "isomill:pixelSize";
@@ -165,12 +195,24 @@ impl DepthMap {
     /// Writes the map as OpenEXR (module doc), atomically: on any error `path` is untouched
     /// and no temporary file is left.
     pub fn write_exr(&self, path: &Path) -> Result<(), DepthMapError> {
-        file::write(self, path)
+        file::write(self, &Extras::default(), path)
+    }
+
+    /// [`DepthMap::write_exr`] with stage-specific attributes and channels besides the file
+    /// form's (each extra channel has one sample per pixel).
+    pub fn write_exr_with(&self, extras: &Extras, path: &Path) -> Result<(), DepthMapError> {
+        file::write(self, extras, path)
     }
 
     /// Reads and validates a depth-map written by [`DepthMap::write_exr`] (or any OpenEXR
     /// file following the module's file form).
     pub fn read_exr(path: &Path) -> Result<DepthMap, DepthMapError> {
+        file::read(path).map(|(m, _)| m)
+    }
+
+    /// [`DepthMap::read_exr`], also returning the `isomill:` attributes (f32 and text) and
+    /// the 32-bit channels beyond the file form's.
+    pub fn read_exr_with(path: &Path) -> Result<(DepthMap, Extras), DepthMapError> {
         file::read(path)
     }
 
