@@ -7,6 +7,7 @@
 pub mod chart;
 pub mod cpu;
 pub mod csv;
+pub mod fill;
 pub mod misses;
 pub mod plan;
 pub mod render;

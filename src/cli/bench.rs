@@ -27,6 +27,20 @@ pub enum BenchWhat {
     /// 0.2 mm, motion-limited); a virtual paced cable, the daemon's link, the streamer
     /// alone, send-response. Writes stream.csv. About a minute and a half.
     Stream(StreamBenchArgs),
+    /// Defect fill time against error on virtual defects of the skull phantom's vault
+    /// (20, 40, 60 mm discs at 0.25 mm pixels), for each method and TPS sample budget.
+    /// Writes fill.csv and fill.png.
+    Fill(FillBenchArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct FillBenchArgs {
+    /// Output directory (created if missing).
+    #[arg(long, default_value = "out/bench")]
+    pub out: PathBuf,
+    /// One 40 mm defect at 0.5 mm pixels (seconds).
+    #[arg(long)]
+    pub quick: bool,
 }
 
 #[derive(Debug, clap::Args)]
@@ -75,7 +89,22 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         BenchWhat::Render(a) => render(a),
         BenchWhat::Toolpath(a) => toolpath(a),
         BenchWhat::Stream(a) => stream(a),
+        BenchWhat::Fill(a) => fill(a),
     }
+}
+
+fn fill(args: FillBenchArgs) -> anyhow::Result<()> {
+    use crate::bench::fill::{run, FillPlan};
+    let plan = if args.quick {
+        FillPlan::quick()
+    } else {
+        FillPlan::full()
+    };
+    let (_rows, summary) = run(&plan, &args.out, &mut std::io::stderr())
+        .with_context(|| format!("bench fill into {}", args.out.display()))?;
+    out!("{summary}");
+    outln!("files in {}", args.out.display());
+    Ok(())
 }
 
 fn stream(args: StreamBenchArgs) -> anyhow::Result<()> {

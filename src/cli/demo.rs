@@ -20,6 +20,9 @@ pub struct DemoArgs {
     /// Output directory (created if missing).
     #[arg(long, default_value = "out")]
     pub out: PathBuf,
+    /// Instead: fill the skull phantom's hole and cut the prosthesis mould (Fig. 2).
+    #[arg(long)]
+    pub prosthesis: bool,
 }
 
 pub fn demo_spec() -> PhantomSpec {
@@ -74,6 +77,9 @@ pub const STAGES: &[Stage] = &[
 ];
 
 pub fn run(args: DemoArgs) -> anyhow::Result<()> {
+    if args.prosthesis {
+        return super::demo_prosthesis::run(&args.out);
+    }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating the output directory {}", args.out.display()))?;
     let mut demo = Demo {

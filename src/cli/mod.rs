@@ -25,6 +25,7 @@ pub mod client;
 pub mod demo;
 pub mod demo_daemon;
 mod demo_job;
+mod demo_prosthesis;
 pub mod fill;
 pub mod info;
 pub mod phantom;

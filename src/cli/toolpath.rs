@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context as _};
 
 use crate::depthmap::DepthMap;
+use crate::fill::mould::{self, RegionSpec};
 use crate::toolpath::{
     plan, Anchor, Direction, MachineEnvelope, Mask, Miss, PlacementMode, Program, RoughSettings,
     Stepover, Stock, Tool, ToolChange, ToolShape, ToolpathSettings,
@@ -56,6 +57,13 @@ pub struct ToolpathArgs {
     /// Cutting mask: 8-bit grey or RGB PNG of the depth-map's size, non-zero = cut.
     #[arg(long, value_name = "PNG")]
     pub mask: Option<PathBuf>,
+    /// Mill only a filled defect and MARGIN mm beyond it (default 5): the mould of a
+    /// depth-map written by `isomill fill`, cropped to that region.
+    #[arg(long, value_name = "defect[:MARGIN]", conflicts_with = "mask")]
+    pub region: Option<RegionSpec>,
+    /// Mill the counter-form: the surface mirrored in depth about the stock top.
+    #[arg(long)]
+    pub negative: bool,
     /// Flute length of the tools, mm (default 3 × diameter): no pass cuts deeper below the
     /// stock top.
     #[arg(long, value_name = "MM", value_parser = positive, allow_hyphen_values = true)]
@@ -382,11 +390,29 @@ pub fn settings(args: &ToolpathArgs, dm: &DepthMap) -> anyhow::Result<ToolpathSe
     Ok(s)
 }
 
+/// The depth-map to mill: the file, or with `--region` its filled defect and margin (and
+/// the region's mask), mirrored with `--negative`.
+pub fn milled_map(args: &ToolpathArgs) -> anyhow::Result<(DepthMap, Option<Mask>)> {
+    let (dm, extras) = DepthMap::read_exr_with(&args.depth)
+        .with_context(|| format!("reading the depth-map {}", args.depth.display()))?;
+    let (dm, mask) = match args.region {
+        Some(spec) => {
+            let (m, mask) = mould::region_map(&dm, &extras, spec)
+                .with_context(|| format!("{}", args.depth.display()))?;
+            (m, Some(mask))
+        }
+        None => (dm, None),
+    };
+    Ok((if args.negative { mould::negative(&dm) } else { dm }, mask))
+}
+
 /// Reads, plans and writes; returns the program (for callers that go on).
 pub fn plan_file(args: &ToolpathArgs) -> anyhow::Result<(Program, Vec<PathBuf>)> {
-    let dm = DepthMap::read_exr(&args.depth)
-        .with_context(|| format!("reading the depth-map {}", args.depth.display()))?;
-    let s = settings(args, &dm)?;
+    let (dm, region) = milled_map(args)?;
+    let mut s = settings(args, &dm)?;
+    if region.is_some() {
+        s.mask = region;
+    }
     let prog = plan(&dm, &s).with_context(|| format!("planning {}", args.depth.display()))?;
     let base = args.out.with_extension("");
     let written = prog

@@ -92,6 +92,7 @@ pub fn stage(
             render,
             placement,
             toolpath,
+            fill,
             ..
         } => JobSource::Render {
             volume,
@@ -100,6 +101,7 @@ pub fn stage(
             render,
             placement,
             toolpath,
+            fill,
         },
         other => other,
     };

@@ -54,6 +54,75 @@ pub struct JobFile {
     pub render: Option<RenderSpec>,
     pub placement: Option<PlacementSpec>,
     pub toolpath: Option<ToolpathSpec>,
+    pub fill: Option<FillSpec>,
+}
+
+/// `[fill]`: fill a defect in the rendered depth-map and mill only it and a margin (the
+/// prosthesis mould), as `isomill fill` and `isomill toolpath --region defect:MARGIN`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FillSpec {
+    /// `circle:X,Y,R` or `polygon:X,Y;X,Y;…`, image-plane mm.
+    pub defect: String,
+    #[serde(default = "default_support")]
+    pub support_mm: f64,
+    /// `tps` or `grid`.
+    #[serde(default = "default_method")]
+    pub method: String,
+    #[serde(default)]
+    pub smoothing: f64,
+    #[serde(default)]
+    pub allow_open: bool,
+    /// Plate overlap milled beyond the defect's edge, mm.
+    #[serde(default = "default_margin")]
+    pub margin_mm: f64,
+    /// Mill the counter-form.
+    #[serde(default)]
+    pub negative: bool,
+}
+
+fn default_support() -> f64 {
+    10.0
+}
+fn default_method() -> String {
+    "tps".into()
+}
+fn default_margin() -> f64 {
+    crate::fill::mould::DEFAULT_MARGIN_MM
+}
+
+impl FillSpec {
+    /// The defect and the fill's settings, or the first field that is wrong.
+    pub fn to_settings(
+        &self,
+    ) -> Result<(crate::fill::DefectSpec, crate::fill::FillSettings), FieldErr> {
+        use crate::fill::{DefectSpec, FillSettings};
+        let defect: DefectSpec = self.defect.parse().map_err(|e| ("defect", format!("{e}")))?;
+        if let DefectSpec::Mask(_) = defect {
+            return Err((
+                "defect",
+                "a job's defect is circle:X,Y,R or polygon:X,Y;X,Y;… (mm)".into(),
+            ));
+        }
+        let method = self.method.parse().map_err(|m| ("method", m))?;
+        positive("support_mm", self.support_mm)?;
+        if !(self.smoothing.is_finite() && self.smoothing >= 0.0) {
+            return Err(("smoothing", format!("must be ≥ 0, got {}", self.smoothing)));
+        }
+        if !(self.margin_mm.is_finite() && self.margin_mm >= 0.0) {
+            return Err(("margin_mm", format!("must be ≥ 0, got {}", self.margin_mm)));
+        }
+        Ok((
+            defect,
+            FillSettings {
+                support_mm: self.support_mm,
+                method,
+                smoothing: self.smoothing,
+                allow_open: self.allow_open,
+                ..FillSettings::default()
+            },
+        ))
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -122,6 +191,8 @@ pub enum JobSource {
         render: RenderSpec,
         placement: PlacementSpec,
         toolpath: ToolpathSpec,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        fill: Option<FillSpec>,
     },
     Gcode {
         path: PathBuf,
@@ -183,6 +254,7 @@ pub fn parse_job(
                 (jf.placement.is_some(), "placement"),
                 (jf.toolpath.is_some(), "toolpath"),
                 (jf.tool.is_some(), "tool"),
+                (jf.fill.is_some(), "fill"),
             ] {
                 if present {
                     return Err(ferr(field, "not used by a gcode job".into()));
@@ -234,6 +306,10 @@ pub fn parse_job(
                 )
             })?;
             check_toolpath(&toolpath).map_err(|(f, m)| ferr(&format!("toolpath.{f}"), m))?;
+            if let Some(f) = &jf.fill {
+                f.to_settings()
+                    .map_err(|(k, m)| ferr(&format!("fill.{k}"), m))?;
+            }
             Ok((
                 name,
                 JobSource::Render {
@@ -243,6 +319,7 @@ pub fn parse_job(
                     render,
                     placement,
                     toolpath,
+                    fill: jf.fill.clone(),
                 },
             ))
         }

@@ -15,10 +15,11 @@ use serde_json::json;
 use thiserror::Error;
 
 use super::config::MachineSettings;
-use super::job::{PlacementSpec, ToolpathSpec};
+use super::job::{FillSpec, PlacementSpec, ToolpathSpec};
 use super::runner::envelope;
 use super::store::{JOB_NC, REPORT_JSON};
 use crate::depthmap::DepthMap;
+use crate::fill::{self, FillReport};
 use crate::render::RenderStats;
 use crate::toolpath::{self, Direction, Stepover, Stock, Tool, ToolpathError, ToolpathSettings};
 
@@ -45,6 +46,47 @@ pub struct PlanInput {
     pub toolpath: ToolpathSpec,
     pub machine: MachineSettings,
     pub dir: PathBuf,
+    /// With `[fill]`: the region to mill (of `map`, already cropped) and the fit's figures.
+    pub fill: Option<(toolpath::Mask, FillReport)>,
+}
+
+/// The filled depth-map beside the rendered one.
+pub const FILLED_EXR: &str = "filled.exr";
+
+/// The `[fill]` stage: fills the defect in the rendered `map`, writes `filled.exr` into
+/// `dir`, and returns the mould's depth-map (the defect and margin, cropped; mirrored for a
+/// negative) with its mask and the fit's figures.
+pub fn fill_stage(
+    map: &DepthMap,
+    spec: &FillSpec,
+    dir: &Path,
+) -> Result<(DepthMap, toolpath::Mask, FillReport), String> {
+    let (defect, settings) = spec
+        .to_settings()
+        .map_err(|(f, m)| format!("fill.{f}: {m}"))?;
+    let mask = fill::defect::rasterise(&defect, map.width, map.height, map.pixel_size)
+        .map_err(|e| format!("fill: {e}"))?;
+    let (filled, report) = fill::fill(map, &mask, &settings).map_err(|e| format!("fill: {e}"))?;
+    let extras = fill::extras(&report, &mask, Some(&defect));
+    filled
+        .write_exr_with(&extras, &dir.join(FILLED_EXR))
+        .map_err(|e| e.to_string())?;
+    let region = fill::mould::RegionSpec {
+        margin_mm: spec.margin_mm,
+    };
+    let (m, region) =
+        fill::mould::region_map(&filled, &extras, region).map_err(|e| format!("fill: {e}"))?;
+    let m = if spec.negative {
+        fill::mould::negative(&m)
+    } else {
+        m
+    };
+    tracing::info!(
+        "filled {} defect pixels, rim residual RMS {:.4} mm",
+        report.defect_pixels,
+        report.rim_rms_mm
+    );
+    Ok((m, region, report))
 }
 
 /// The stock box the planner may cut in, work coordinates (mm).
@@ -69,6 +111,7 @@ pub fn settings(input: &PlanInput) -> Result<ToolpathSettings, ToolpathError> {
     s.tolerance = input.toolpath.tolerance_mm;
     s.safe_z = Some(stock.top() + input.machine.safe_z_mm);
     s.machine.envelope = envelope(&input.machine);
+    s.mask = input.fill.as_ref().map(|(m, _)| m.clone());
     Ok(s)
 }
 
@@ -129,6 +172,7 @@ pub fn plan_job(input: PlanInput) -> Result<Stock, PlanError> {
             "seconds": input.render.seconds,
         },
         "plan": program.summary,
+        "fill": input.fill.as_ref().map(|(_, r)| r),
     });
     let mut text = serde_json::to_string_pretty(&report).unwrap_or_default();
     text.push('\n');

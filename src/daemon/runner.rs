@@ -150,6 +150,7 @@ async fn stages(d: &Arc<Daemon>, id: u64) -> Result<(), Stop> {
         render,
         placement,
         toolpath,
+        fill,
     } = &rec.source
     {
         stage(d, id, Stage::Rendering).await?;
@@ -166,6 +167,15 @@ async fn stages(d: &Arc<Daemon>, id: u64) -> Result<(), Stop> {
         );
         let (map, stats) = render_stage(source, limits, render.clone(), dir.clone()).await?;
         stage(d, id, Stage::Planning).await?;
+        let (map, fill) = match fill.clone() {
+            None => (map, None),
+            Some(spec) => {
+                let dir = dir.clone();
+                let (m, mask, report) =
+                    blocking(move || planning::fill_stage(&map, &spec, &dir)).await?;
+                (m, Some((mask, report)))
+            }
+        };
         let tool = d
             .settings
             .tools
@@ -181,6 +191,7 @@ async fn stages(d: &Arc<Daemon>, id: u64) -> Result<(), Stop> {
             toolpath: toolpath.clone(),
             machine: d.settings.machine.clone(),
             dir: dir.clone(),
+            fill,
         };
         stock = Some(blocking(move || planning::plan_job(input).map_err(|e| e.to_string())).await?);
     }

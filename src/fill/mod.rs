@@ -24,8 +24,10 @@
 
 pub mod defect;
 pub mod grid;
+pub mod mould;
 pub mod picture;
 pub mod tps;
+pub mod vault;
 
 use std::path::PathBuf;
 
@@ -316,7 +318,7 @@ fn rms_max(v: &[f64]) -> (f64, f64) {
 
 /// Slopes at pixel `i` of a filled map by central differences, one-sided beside a miss or
 /// the image edge.
-fn grid_slope(m: &DepthMap, i: usize) -> [f64; 2] {
+pub(crate) fn grid_slope(m: &DepthMap, i: usize) -> [f64; 2] {
     let (c, r) = (i % m.width, i / m.width);
     let z = |c: usize, r: usize| m.z[r * m.width + c] as f64;
     let along = |lo: Option<(usize, usize)>, hi: Option<(usize, usize)>| {

@@ -164,6 +164,7 @@ fn render_job_through_the_daemon_cuts_its_depth_map() {
         toolpath,
         machine: s.machine.clone(),
         dir: PathBuf::new(),
+        fill: None,
     };
     let ts = planning::settings(&input).unwrap();
     let report: serde_json::Value =

@@ -236,6 +236,8 @@ fn args(depth: &Path, out: &Path, tool: &str) -> ToolpathArgs {
         top: None,
         miss: Miss::Floor(None),
         mask: None,
+        region: None,
+        negative: false,
         flute: None,
         feed: None,
         plunge: None,
