@@ -80,17 +80,14 @@ fn measure(
             *z = f32::INFINITY;
         }
     }
-    let mut best = f64::INFINITY;
-    let mut result = None;
-    for _ in 0..repeats.max(1) {
+    let t = Instant::now();
+    let (filled, rep) = fill::fill(&hidden, &d, s)?;
+    let mut best = t.elapsed().as_secs_f64();
+    for _ in 1..repeats {
         let t = Instant::now();
-        let r = fill::fill(&hidden, &d, s)?;
+        fill::fill(&hidden, &d, s)?;
         best = best.min(t.elapsed().as_secs_f64());
-        result = Some(r);
     }
-    let Some((filled, rep)) = result else {
-        unreachable!("at least one run")
-    };
     let (mut ss, mut max) = (0.0, 0.0f64);
     for (i, &m) in d.data.iter().enumerate() {
         if m {
@@ -144,10 +141,7 @@ pub fn run(
     let mut rows = Vec::new();
     for &dia in &plan.diameters {
         for s in &settings {
-            let row = measure(&truth, dia, s, plan.repeats).map_err(|e| BenchError::Io {
-                path: out.to_path_buf(),
-                source: std::io::Error::other(e.to_string()),
-            })?;
+            let row = measure(&truth, dia, s, plan.repeats)?;
             let _ = writeln!(
                 log,
                 "fill {dia} mm {} (≤{} samples): {:.3} s, RMS {:.4} mm, max {:.4} mm",

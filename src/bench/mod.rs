@@ -34,6 +34,8 @@ pub enum BenchError {
         what: String,
         source: misses::SizeMismatch,
     },
+    #[error("bench fill: {0}")]
+    Fill(#[from] crate::fill::FillError),
     #[error(transparent)]
     Csv(#[from] csv::CsvError),
     #[error(transparent)]

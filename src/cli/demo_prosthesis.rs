@@ -2,7 +2,7 @@
 //! (Carr, Gee, Prager and Dalton, "Quantitative visualisation of surfaces from volumetric
 //! data", Fig. 2). The phantom's own round hole in the vault is the defect: the vault is
 //! rendered from above, the hole and a 1 mm rim around it are marked, the surface is filled
-//! from a 10 mm support ring, and the mould (the filled region and 5 mm of overlap) is
+//! from an 8 mm support ring, and the mould (the filled region and 5 mm of overlap) is
 //! planned and cut on the in-memory simulated mill, then checked against the filled surface.
 
 use std::path::Path;
@@ -38,7 +38,11 @@ pub fn run(out: &Path) -> anyhow::Result<()> {
         radius: skull::DEFECT_RADIUS + 1.0,
     };
     let defect = fill::defect::rasterise(&spec, bone.width, bone.height, bone.pixel_size)?;
-    let s = FillSettings::default();
+    // 8 mm of support: a 10 mm ring would reach the sagittal crest (|x| < 8 mm).
+    let s = FillSettings {
+        support_mm: 8.0,
+        ..FillSettings::default()
+    };
     let (filled, report) = fill::fill(&bone, &defect, &s).context("filling the hole")?;
     let extras = fill::extras(&report, &defect, Some(&spec));
     let filled_path = out.join("prosthesis.filled.exr");

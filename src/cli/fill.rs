@@ -6,7 +6,7 @@ use std::time::Instant;
 use anyhow::Context as _;
 
 use crate::depthmap::DepthMap;
-use crate::fill::{self, defect, picture, DefectSpec, FillReport, FillSettings, Method};
+use crate::fill::{self, defect, picture, DefectSpec, FillReport, FillSettings, Method, Smoothing};
 
 #[derive(Debug, clap::Args)]
 pub struct FillArgs {
@@ -26,9 +26,10 @@ pub struct FillArgs {
     /// thin-plate problem on the pixels).
     #[arg(long, value_name = "METHOD", default_value = "tps")]
     pub method: Method,
-    /// TPS regularisation λ, mm² (0: through the ring's block means).
-    #[arg(long, value_name = "S", default_value_t = 0.0, value_parser = non_negative)]
-    pub smoothing: f64,
+    /// TPS regularisation λ, mm² (0: through the ring's block means), or auto: as much as
+    /// the ring's estimated noise (none for a clean rim).
+    #[arg(long, value_name = "S|auto", default_value = "auto")]
+    pub smoothing: Smoothing,
     /// Most TPS samples (the ring is block-averaged down to this many).
     #[arg(long, value_name = "N", default_value_t = fill::DEFAULT_MAX_POINTS)]
     pub max_points: usize,
@@ -52,13 +53,6 @@ fn positive(s: &str) -> Result<f64, String> {
     match s.trim().parse::<f64>() {
         Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
         _ => Err(format!("`{s}` is not a positive number")),
-    }
-}
-
-fn non_negative(s: &str) -> Result<f64, String> {
-    match s.trim().parse::<f64>() {
-        Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
-        _ => Err(format!("`{s}` is not a number ≥ 0")),
     }
 }
 
@@ -114,7 +108,7 @@ pub fn run(args: FillArgs) -> anyhow::Result<()> {
     }
     outln!(
         "{}: {} defect pixels from {} ring pixels ({} mm), {} samples (block {} px), \
-         smoothing {}, {:.3} s",
+         smoothing λ {:.3e} (rim noise {:.4} mm), {:.3} s",
         r.method.name(),
         r.defect_pixels,
         r.ring_pixels,
@@ -122,6 +116,7 @@ pub fn run(args: FillArgs) -> anyhow::Result<()> {
         r.fit_points,
         r.stride,
         r.smoothing,
+        r.rim_noise_mm,
         seconds
     );
     outln!(

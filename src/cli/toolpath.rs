@@ -403,7 +403,14 @@ pub fn milled_map(args: &ToolpathArgs) -> anyhow::Result<(DepthMap, Option<Mask>
         }
         None => (dm, None),
     };
-    Ok((if args.negative { mould::negative(&dm) } else { dm }, mask))
+    Ok((
+        if args.negative {
+            mould::negative(&dm)
+        } else {
+            dm
+        },
+        mask,
+    ))
 }
 
 /// Reads, plans and writes; returns the program (for callers that go on).

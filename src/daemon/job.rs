@@ -69,8 +69,8 @@ pub struct FillSpec {
     /// `tps` or `grid`.
     #[serde(default = "default_method")]
     pub method: String,
-    #[serde(default)]
-    pub smoothing: f64,
+    /// λ, mm²; absent: from the rim's noise.
+    pub smoothing: Option<f64>,
     #[serde(default)]
     pub allow_open: bool,
     /// Plate overlap milled beyond the defect's edge, mm.
@@ -97,7 +97,10 @@ impl FillSpec {
         &self,
     ) -> Result<(crate::fill::DefectSpec, crate::fill::FillSettings), FieldErr> {
         use crate::fill::{DefectSpec, FillSettings};
-        let defect: DefectSpec = self.defect.parse().map_err(|e| ("defect", format!("{e}")))?;
+        let defect: DefectSpec = self
+            .defect
+            .parse()
+            .map_err(|e| ("defect", format!("{e}")))?;
         if let DefectSpec::Mask(_) = defect {
             return Err((
                 "defect",
@@ -106,9 +109,11 @@ impl FillSpec {
         }
         let method = self.method.parse().map_err(|m| ("method", m))?;
         positive("support_mm", self.support_mm)?;
-        if !(self.smoothing.is_finite() && self.smoothing >= 0.0) {
-            return Err(("smoothing", format!("must be ≥ 0, got {}", self.smoothing)));
-        }
+        let smoothing = match self.smoothing {
+            None => crate::fill::Smoothing::Auto,
+            Some(l) if l.is_finite() && l >= 0.0 => crate::fill::Smoothing::Given(l),
+            Some(l) => return Err(("smoothing", format!("must be ≥ 0, got {l}"))),
+        };
         if !(self.margin_mm.is_finite() && self.margin_mm >= 0.0) {
             return Err(("margin_mm", format!("must be ≥ 0, got {}", self.margin_mm)));
         }
@@ -117,7 +122,7 @@ impl FillSpec {
             FillSettings {
                 support_mm: self.support_mm,
                 method,
-                smoothing: self.smoothing,
+                smoothing,
                 allow_open: self.allow_open,
                 ..FillSettings::default()
             },

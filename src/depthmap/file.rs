@@ -40,11 +40,7 @@ fn v3f(v: DVec3) -> AttributeValue {
 
 pub(super) fn write(map: &DepthMap, extras: &Extras, path: &Path) -> Result<(), DepthMapError> {
     map.validate(path)?;
-    if let Some((name, v)) = extras
-        .channels
-        .iter()
-        .find(|(_, v)| v.len() != map.z.len())
-    {
+    if let Some((name, v)) = extras.channels.iter().find(|(_, v)| v.len() != map.z.len()) {
         return Err(DepthMapError::Shape {
             path: path.to_path_buf(),
             message: format!(

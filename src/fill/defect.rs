@@ -47,11 +47,13 @@ impl PixelSet {
         let k = radius_px.max(0.0).floor() as isize;
         let r2 = radius_px * radius_px;
         let mut out = self.data.clone();
-        let at = |c: isize, r: isize| c >= 0 && r >= 0 && c < w && r < h && self.data[(r * w + c) as usize];
+        let at = |c: isize, r: isize| {
+            c >= 0 && r >= 0 && c < w && r < h && self.data[(r * w + c) as usize]
+        };
         for r in 0..h {
             for c in 0..w {
-                let edge = at(c, r)
-                    && !(at(c - 1, r) && at(c + 1, r) && at(c, r - 1) && at(c, r + 1));
+                let edge =
+                    at(c, r) && !(at(c - 1, r) && at(c + 1, r) && at(c, r - 1) && at(c, r + 1));
                 if !edge {
                     continue;
                 }
@@ -263,7 +265,13 @@ mod tests {
         assert_eq!(c.to_string().parse::<DefectSpec>().unwrap(), c);
         let p: DefectSpec = "polygon:0,0;4,0;4,3".parse().unwrap();
         assert_eq!(p.to_string().parse::<DefectSpec>().unwrap(), p);
-        for bad in ["circle:1,2", "circle:1,2,-1", "polygon:0,0;1,1", "polygon:0,0;1;2,2", ""] {
+        for bad in [
+            "circle:1,2",
+            "circle:1,2,-1",
+            "polygon:0,0;1,1",
+            "polygon:0,0;1;2,2",
+            "",
+        ] {
             assert!(bad.parse::<DefectSpec>().is_err(), "{bad}");
         }
     }

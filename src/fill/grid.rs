@@ -31,7 +31,13 @@ pub fn solve(z: &[f32], defect: &PixelSet) -> Result<Vec<f64>, FillError> {
     for r in 1..h.saturating_sub(1) {
         for c in 1..w.saturating_sub(1) {
             let p = r * w + c;
-            let stencil = [(p, -4.0), (p - 1, 1.0), (p + 1, 1.0), (p - w, 1.0), (p + w, 1.0)];
+            let stencil = [
+                (p, -4.0),
+                (p - 1, 1.0),
+                (p + 1, 1.0),
+                (p - w, 1.0),
+                (p + w, 1.0),
+            ];
             let mut unknown = Vec::with_capacity(5);
             let mut known = 0.0;
             let mut usable = true;
@@ -89,7 +95,7 @@ fn cholesky_banded(a: &mut [f64], n: usize, b: usize) -> Result<(), FillError> {
                 s -= a[ri + k] * a[rj + k];
             }
             if i == j {
-                if !(s > scale * 1e-13) {
+                if s.is_nan() || s <= scale * 1e-13 {
                     return Err(FillError::Solve(format!(
                         "the grid problem is not pinned down at unknown {i} of {n} (too few \
                          valid rim pixels next to the defect?)"
@@ -175,13 +181,10 @@ mod tests {
             .collect();
         let d = square(w, h, 4, 5, 9);
         let u = solve(&z, &d).unwrap();
-        let mut k = 0;
-        for i in 0..w * h {
-            if d.data[i] {
-                let t = f((i % w) as f64, (i / w) as f64);
-                assert!((u[k] - t).abs() < 1e-4, "pixel {i}: {} vs {t}", u[k]);
-                k += 1;
-            }
+        let inside = (0..w * h).filter(|&i| d.data[i]);
+        for (i, v) in inside.zip(&u) {
+            let t = f((i % w) as f64, (i / w) as f64);
+            assert!((v - t).abs() < 1e-4, "pixel {i}: {v} vs {t}");
         }
     }
 

@@ -11,10 +11,10 @@
 //!   it (Euclidean, pixel centre to pixel centre).
 //! - **`tps`** (default): the paper's own fit, the thin-plate spline of its reference
 //!   [Carr97] ([`tps`]), on the ring averaged over square blocks of `s × s` pixels with `s`
-//!   the smallest stride leaving at most `max_points` samples. Averaging is the smoothing
-//!   rule for noise: a block mean has `1/s` of a pixel's noise and the dense solve stays
-//!   small; `smoothing` (λ, mm²) adds the spline's own regularisation on top. The rim
-//!   residual is measured on every ring pixel, not only on the block means.
+//!   the smallest stride leaving at most `max_points` samples: a block mean has `1/s` of a
+//!   pixel's noise and the dense solve stays small. The spline's own regularisation λ is
+//!   given, or chosen by the discrepancy principle from the ring's noise ([`smoothing`]).
+//!   The rim residual is measured on every ring pixel, not only on the block means.
 //! - **`grid`**: the discrete thin-plate problem on the pixel grid ([`grid`]), which holds
 //!   the pixels next to the defect fixed and uses no other part of the ring.
 //!
@@ -26,6 +26,7 @@ pub mod defect;
 pub mod grid;
 pub mod mould;
 pub mod picture;
+pub mod smoothing;
 pub mod tps;
 pub mod vault;
 
@@ -37,6 +38,7 @@ use serde::Serialize;
 
 use crate::depthmap::{DepthMap, Extras};
 pub use defect::{DefectSpec, PixelSet};
+pub use smoothing::Smoothing;
 
 /// Attribute and channel names the fill adds to a depth-map file.
 pub mod attr {
@@ -47,6 +49,7 @@ pub mod attr {
     pub const POINTS: &str = "isomill:fill.points";
     pub const RIM_RMS: &str = "isomill:fill.rimRmsMm";
     pub const RIM_MAX: &str = "isomill:fill.rimMaxMm";
+    pub const RIM_NOISE: &str = "isomill:fill.rimNoiseMm";
     /// Channel: 1 inside the filled defect, 0 elsewhere.
     pub const DEFECT_CHANNEL: &str = "fill.defect";
 }
@@ -114,8 +117,8 @@ pub struct FillSettings {
     /// Width of the support ring, mm.
     pub support_mm: f64,
     pub method: Method,
-    /// TPS regularisation λ, mm² (0: through the block means).
-    pub smoothing: f64,
+    /// TPS regularisation λ, or the noise rule.
+    pub smoothing: Smoothing,
     /// Most TPS samples: the ring is block-averaged down to this many.
     pub max_points: usize,
     /// Fill a defect that touches the image edge.
@@ -123,14 +126,14 @@ pub struct FillSettings {
 }
 
 /// Default TPS sample budget, from `isomill bench fill` (README, "Filling a defect").
-pub const DEFAULT_MAX_POINTS: usize = 1000;
+pub const DEFAULT_MAX_POINTS: usize = 500;
 
 impl Default for FillSettings {
     fn default() -> Self {
         FillSettings {
             support_mm: 10.0,
             method: Method::Tps,
-            smoothing: 0.0,
+            smoothing: Smoothing::Auto,
             max_points: DEFAULT_MAX_POINTS,
             allow_open: false,
         }
@@ -142,7 +145,10 @@ impl Default for FillSettings {
 pub struct FillReport {
     pub method: Method,
     pub support_mm: f64,
+    /// λ used, mm².
     pub smoothing: f64,
+    /// The ring's estimated pixel noise, mm.
+    pub rim_noise_mm: f64,
     pub defect_pixels: usize,
     pub ring_pixels: usize,
     /// Samples the fit used (TPS: block means; grid: unknowns solved).
@@ -164,9 +170,7 @@ pub fn support_ring(dm: &DepthMap, defect: &PixelSet, support_mm: f64) -> PixelS
 }
 
 fn validate(dm: &DepthMap, defect: &PixelSet, s: &FillSettings) -> Result<(), FillError> {
-    if (defect.width, defect.height) != (dm.width, dm.height)
-        || defect.data.len() != dm.z.len()
-    {
+    if (defect.width, defect.height) != (dm.width, dm.height) || defect.data.len() != dm.z.len() {
         return Err(FillError::Spec(format!(
             "the defect mask is {}×{} but the depth-map is {}×{}",
             defect.width, defect.height, dm.width, dm.height
@@ -178,13 +182,14 @@ fn validate(dm: &DepthMap, defect: &PixelSet, s: &FillSettings) -> Result<(), Fi
             s.support_mm
         )));
     }
-    if !(s.smoothing.is_finite() && s.smoothing >= 0.0) {
-        return Err(FillError::Setting(format!(
-            "smoothing {} must be ≥ 0",
-            s.smoothing
-        )));
+    let given = match s.smoothing {
+        Smoothing::Given(l) => l,
+        Smoothing::Auto => 0.0,
+    };
+    if !(given.is_finite() && given >= 0.0) {
+        return Err(FillError::Setting(format!("smoothing {given} must be ≥ 0")));
     }
-    if s.method == Method::Grid && s.smoothing > 0.0 {
+    if s.method == Method::Grid && given > 0.0 {
         return Err(FillError::Setting(
             "smoothing applies to the tps method only (grid holds the rim fixed)".into(),
         ));
@@ -256,7 +261,9 @@ pub fn fill(
         Method::Tps => {
             let stride = ((ring_pixels as f64 / s.max_points as f64).sqrt().ceil() as usize).max(1);
             let (xy, z) = block_means(dm, &ring, stride);
-            let spline = tps::Tps::fit(&xy, &z, s.smoothing)?;
+            let noise = smoothing::rim_noise(dm, &ring, defect);
+            let per_sample = noise * (xy.len() as f64 / ring_pixels as f64).sqrt();
+            let (lambda, spline) = smoothing::fit(&xy, &z, s.smoothing, per_sample)?;
             let at = |i: usize| {
                 spline.value_grad((i % dm.width) as f64 * ps, (i / dm.width) as f64 * ps)
             };
@@ -274,7 +281,8 @@ pub fn fill(
             FillReport {
                 method: Method::Tps,
                 support_mm: s.support_mm,
-                smoothing: s.smoothing,
+                smoothing: lambda,
+                rim_noise_mm: noise,
                 defect_pixels: cells.len(),
                 ring_pixels,
                 fit_points: xy.len(),
@@ -295,6 +303,7 @@ pub fn fill(
                 method: Method::Grid,
                 support_mm: s.support_mm,
                 smoothing: 0.0,
+                rim_noise_mm: smoothing::rim_noise(dm, &ring, defect),
                 defect_pixels: cells.len(),
                 ring_pixels,
                 fit_points: u.len(),
@@ -351,10 +360,15 @@ pub fn extras(report: &FillReport, defect: &PixelSet, spec: Option<&DefectSpec>)
         (attr::POINTS.to_string(), report.fit_points as f32),
         (attr::RIM_RMS.to_string(), report.rim_rms_mm as f32),
         (attr::RIM_MAX.to_string(), report.rim_max_mm as f32),
+        (attr::RIM_NOISE.to_string(), report.rim_noise_mm as f32),
     ]);
     e.channels.push((
         attr::DEFECT_CHANNEL.into(),
-        defect.data.iter().map(|&d| if d { 1.0 } else { 0.0 }).collect(),
+        defect
+            .data
+            .iter()
+            .map(|&d| if d { 1.0 } else { 0.0 })
+            .collect(),
     ));
     e
 }
@@ -424,8 +438,8 @@ mod tests {
                 ..FillSettings::default()
             };
             let (out, rep) = fill(&hidden, &d, &s).unwrap();
-            for i in 0..dm.z.len() {
-                if d.data[i] {
+            for (i, &inside) in d.data.iter().enumerate() {
+                if inside {
                     assert!((out.z[i] - dm.z[i]).abs() < 1e-4, "{method:?} pixel {i}");
                     let n = out.normal[i];
                     let expect = DVec3::new(0.1, -0.04, 1.0).normalize();
@@ -458,16 +472,22 @@ mod tests {
         missing.z.iter_mut().for_each(|z| *z = f32::INFINITY);
         let d = disc(&dm, 10.0, 10.0, 3.0);
         let e = fill(&missing, &d, &s).unwrap_err();
-        assert!(matches!(e, FillError::TooFewSupport { valid: 0, .. }), "{e}");
+        assert!(
+            matches!(e, FillError::TooFewSupport { valid: 0, .. }),
+            "{e}"
+        );
         let wrong = PixelSet {
             width: 3,
             height: 3,
             data: vec![true; 9],
         };
-        assert!(fill(&dm, &wrong, &s).unwrap_err().to_string().contains("3×3"));
+        assert!(fill(&dm, &wrong, &s)
+            .unwrap_err()
+            .to_string()
+            .contains("3×3"));
         let grid_smooth = FillSettings {
             method: Method::Grid,
-            smoothing: 1.0,
+            smoothing: Smoothing::Given(1.0),
             ..s
         };
         assert!(matches!(

@@ -83,12 +83,7 @@ pub fn region_map(
             mask.push(set.data[i]);
         }
     }
-    if !out
-        .z
-        .iter()
-        .zip(&mask)
-        .any(|(z, &m)| m && z.is_finite())
-    {
+    if !out.z.iter().zip(&mask).any(|(z, &m)| m && z.is_finite()) {
         return Err(FillError::Setting(
             "--region defect: no pixel of the region has a depth".into(),
         ));
@@ -155,7 +150,10 @@ mod tests {
         let (crop, mask) = region_map(&f, &e, RegionSpec { margin_mm: 1.0 }).unwrap();
         // 1 mm is 2 pixels each side.
         assert_eq!((crop.width, crop.height), (9, 8));
-        assert_eq!(mask.data.iter().filter(|&&m| m).count(), mask.data.len() - 12);
+        assert_eq!(
+            mask.data.iter().filter(|&&m| m).count(),
+            mask.data.len() - 12
+        );
         for (c, r) in [(0, 0), (4, 3), (8, 7)] {
             let a = crop.world_hit(c, r).unwrap();
             let b = f.world_hit(c + 18, r + 8).unwrap();
@@ -164,8 +162,13 @@ mod tests {
         let n = negative(&crop);
         assert_eq!(n.z[5], -crop.z[5]);
         let v = crop.view.as_vec3();
-        let (a, b) = (glam::Vec3::from(crop.normal[5]), glam::Vec3::from(n.normal[5]));
-        assert!((a.dot(v) - b.dot(v)).abs() < 1e-6 && ((a + b) - 2.0 * a.dot(v) * v).length() < 1e-6);
+        let (a, b) = (
+            glam::Vec3::from(crop.normal[5]),
+            glam::Vec3::from(n.normal[5]),
+        );
+        assert!(
+            (a.dot(v) - b.dot(v)).abs() < 1e-6 && ((a + b) - 2.0 * a.dot(v) * v).length() < 1e-6
+        );
         assert!(region_map(&dm, &Extras::default(), RegionSpec { margin_mm: 1.0 }).is_err());
     }
 }

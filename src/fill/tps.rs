@@ -46,9 +46,9 @@ impl Tps {
             )));
         }
         let inv = 1.0 / n as f64;
-        let centre = xy.iter().fold([0.0, 0.0], |a, p| {
-            [a[0] + p[0] * inv, a[1] + p[1] * inv]
-        });
+        let centre = xy
+            .iter()
+            .fold([0.0, 0.0], |a, p| [a[0] + p[0] * inv, a[1] + p[1] * inv]);
         let points: Vec<[f64; 2]> = xy
             .iter()
             .map(|p| [p[0] - centre[0], p[1] - centre[1]])
@@ -109,6 +109,13 @@ impl Tps {
         (v, [gx, gy])
     }
 
+    /// RMS distance of the fit from its samples, `λ·|wᵢ|` (the first block row of the
+    /// system), for the λ it was fitted with.
+    pub fn sample_residual_rms(&self, lambda: f64) -> f64 {
+        let n = self.weights.len().max(1) as f64;
+        lambda * (self.weights.iter().map(|w| w * w).sum::<f64>() / n).sqrt()
+    }
+
     pub fn len(&self) -> usize {
         self.points.len()
     }
@@ -126,7 +133,7 @@ pub fn solve_lu(a: &mut [f64], b: &mut [f64], m: usize) -> Result<(), FillError>
         let (p, pv) = (k..m)
             .map(|i| (i, a[i * m + k].abs()))
             .fold((k, -1.0), |best, c| if c.1 > best.1 { c } else { best });
-        if !(pv > scale * 1e-14) {
+        if pv.is_nan() || pv <= scale * 1e-14 {
             return Err(FillError::Solve(format!(
                 "singular system at column {k} of {m} (samples collinear or repeated?)"
             )));

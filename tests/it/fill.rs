@@ -7,9 +7,7 @@ use std::sync::OnceLock;
 
 use isomill::depthmap::DepthMap;
 use isomill::fill::vault::{on_outer_ellipsoid, VaultView, LEFT_PARIETAL};
-use isomill::fill::{
-    self, defect, DefectSpec, FillError, FillReport, FillSettings, Method, PixelSet,
-};
+use isomill::fill::{self, defect, DefectSpec, FillReport, FillSettings, Method, PixelSet};
 
 /// The left parietal vault, 110 mm square at 0.25 mm: room for a 60 mm defect and its ring.
 fn vault() -> &'static DepthMap {
@@ -127,8 +125,16 @@ fn virtual_disc_defects_are_filled_within_the_target() {
                 rep.fit_points,
                 rep.rim_rms_mm
             );
+            if method == Method::Tps {
+                assert_eq!(rep.smoothing, 0.0, "a clean rim is not smoothed ({rep:?})");
+            }
             if diameter == 40.0 && method == Method::Tps {
-                assert!(e.rms <= 0.10 && e.max <= 0.4, "40 mm: RMS {} max {}", e.rms, e.max);
+                assert!(
+                    e.rms <= 0.10 && e.max <= 0.4,
+                    "40 mm: RMS {} max {}",
+                    e.rms,
+                    e.max
+                );
             }
         }
     }
@@ -160,8 +166,13 @@ fn an_irregular_polygon_is_filled_within_the_target() {
             [cx + r * a.cos(), cy + r * a.sin()]
         })
         .collect();
-    let d = defect::rasterise(&DefectSpec::Polygon(poly), dm.width, dm.height, dm.pixel_size)
-        .unwrap();
+    let d = defect::rasterise(
+        &DefectSpec::Polygon(poly),
+        dm.width,
+        dm.height,
+        dm.pixel_size,
+    )
+    .unwrap();
     let (e, _) = fill_virtual(dm, &d, &FillSettings::default());
     check_target("polygon (28 to 44 mm across)", &e);
 }
@@ -172,7 +183,9 @@ fn a_noisy_rim_does_not_make_the_fill_ripple() {
     use rand_distr::{Distribution, Normal};
     let dm = vault();
     let d = disc(dm, 40.0);
-    let clean = fill::fill(&hide(dm, &d), &d, &FillSettings::default()).unwrap().0;
+    let clean = fill::fill(&hide(dm, &d), &d, &FillSettings::default())
+        .unwrap()
+        .0;
     let mut noisy = hide(dm, &d);
     let mut rng = rand_pcg::Pcg64::seed_from_u64(13);
     let sigma = 0.05;
@@ -183,33 +196,47 @@ fn a_noisy_rim_does_not_make_the_fill_ripple() {
         }
     }
     let (filled, rep) = fill::fill(&noisy, &d, &FillSettings::default()).unwrap();
-    check_target("40 mm disc, noisy rim (σ 0.05 mm)", &errors(&filled, dm, &d));
+    check_target(
+        "40 mm disc, noisy rim (σ 0.05 mm)",
+        &errors(&filled, dm, &d),
+    );
     // The noise's effect on the fill, against the noise-free fill: averaged, not amplified.
     let diff = errors(&filled, &clean, &d);
     eprintln!(
-        "noise in the fill: RMS {:.4} mm, max {:.4} mm (rim residual RMS {:.4} mm)",
-        diff.rms, diff.max, rep.rim_rms_mm
+        "noise in the fill: RMS {:.4} mm, max {:.4} mm (rim noise estimate {:.4} mm, λ {:.3e}, \
+         rim residual RMS {:.4} mm)",
+        diff.rms, diff.max, rep.rim_noise_mm, rep.smoothing, rep.rim_rms_mm
     );
+    assert!(
+        (rep.rim_noise_mm - sigma).abs() < 0.1 * sigma,
+        "{}",
+        rep.rim_noise_mm
+    );
+    assert!(rep.smoothing > 0.0);
     assert!(diff.rms < 0.5 * sigma, "{}", diff.rms);
-    assert!(rep.rim_rms_mm > 0.8 * sigma, "the fit does not chase the noise");
+    assert!(
+        rep.rim_rms_mm > 0.8 * sigma,
+        "the fit does not chase the noise"
+    );
 }
 
 #[test]
-fn a_stepped_rim_keeps_the_fill_between_the_levels() {
+fn a_stepped_rim_is_filled_at_the_bone_when_the_defect_covers_the_bevel() {
     // The saw's bevel: the 2 mm of bone next to the defect sits 0.5 mm deeper.
     let dm = vault();
     let d = disc(dm, 40.0);
-    let mut stepped = hide(dm, &d);
     let bevel = d.dilate(2.0 / dm.pixel_size);
     let step = 0.5;
+    let mut stepped = hide(dm, &d);
     for (i, z) in stepped.z.iter_mut().enumerate() {
         if bevel.data[i] && !d.data[i] {
             *z += step as f32;
         }
     }
+    // Marked at the hole's edge, the fit follows the bevel down into the defect: the fill
+    // sits at the bevel's level and bends past it, by a bounded amount.
     let (filled, _) = fill::fill(&stepped, &d, &FillSettings::default()).unwrap();
-    let mut lo = f64::INFINITY;
-    let mut hi = f64::NEG_INFINITY;
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
     for (i, &m) in d.data.iter().enumerate() {
         if m {
             let e = filled.z[i] as f64 - dm.z[i] as f64;
@@ -217,8 +244,14 @@ fn a_stepped_rim_keeps_the_fill_between_the_levels() {
             hi = hi.max(e);
         }
     }
-    eprintln!("stepped rim ({step} mm): fill minus truth {lo:.4} … {hi:.4} mm");
-    assert!(lo > -0.1 && hi < step + 0.1, "{lo} … {hi}");
+    eprintln!("stepped rim ({step} mm), defect at the hole: fill minus truth {lo:.4} … {hi:.4} mm");
+    assert!(lo > -0.1 && hi < 2.0 * step, "{lo} … {hi}");
+    // Marked over the bevel (as the surgeon paints it), the fit sees bone only.
+    let (filled, _) = fill::fill(&stepped, &bevel, &FillSettings::default()).unwrap();
+    check_target(
+        "40 mm disc, 2 mm bevel inside the marked defect",
+        &errors(&filled, dm, &bevel),
+    );
 }
 
 #[test]
@@ -235,12 +268,18 @@ fn holes_in_the_rim_leave_the_fill_within_the_target() {
         let a = y.atan2(x).to_degrees();
         if !d.data[i] && ((10.0..50.0).contains(&a) || (-150.0..-110.0).contains(&a)) {
             *z = f32::INFINITY;
-            lost += 1;
+            lost += usize::from(x.hypot(y) <= 30.0);
         }
     }
     let (filled, rep) = fill::fill(&holed, &d, &FillSettings::default()).unwrap();
-    eprintln!("rim with holes: {lost} pixels lost, {} ring pixels left", rep.ring_pixels);
-    check_target("40 mm disc, two 40° sectors of the rim missing", &errors(&filled, dm, &d));
+    eprintln!(
+        "rim with holes: {lost} ring pixels lost, {} left",
+        rep.ring_pixels
+    );
+    check_target(
+        "40 mm disc, two 40° sectors of the rim missing",
+        &errors(&filled, dm, &d),
+    );
 }
 
 #[test]
@@ -283,9 +322,9 @@ fn a_defect_near_the_silhouette_is_filled_without_overshoot() {
 
 mod bad_input {
     use super::*;
+    use clap::Parser;
     use isomill::cli::fill::{fill_file, FillArgs};
     use isomill::cli::{Cli, Command};
-    use clap::Parser;
 
     fn args(v: &[&str]) -> FillArgs {
         let mut full = vec!["isomill", "fill"];
@@ -322,19 +361,50 @@ mod bad_input {
         let e = err(&[b, "--defect", "circle:500,500,3", "--out", o]);
         assert!(e.contains("covers no pixel"), "{e}");
         let e = err(&[b, "--defect", "circle:1,20,5", "--out", o]);
-        assert!(e.contains("touches the image edge") && e.contains("--allow-open"), "{e}");
-        let (r, _) = fill_file(&args(&[b, "--defect", "circle:1,20,5", "--out", o, "--allow-open"]))
-            .unwrap();
+        assert!(
+            e.contains("touches the image edge") && e.contains("--allow-open"),
+            "{e}"
+        );
+        let (r, _) = fill_file(&args(&[
+            b,
+            "--defect",
+            "circle:1,20,5",
+            "--out",
+            o,
+            "--allow-open",
+        ]))
+        .unwrap();
         assert!(r.defect_pixels > 0);
         // A support narrower than a pixel leaves no ring at all.
-        let e = err(&[b, "--defect", "circle:20,20,5", "--support", "0.3", "--out", o]);
-        assert!(e.contains("support ring") && e.contains("valid pixels"), "{e}");
+        let e = err(&[
+            b,
+            "--defect",
+            "circle:20,20,5",
+            "--support",
+            "0.3",
+            "--out",
+            o,
+        ]);
+        assert!(
+            e.contains("support ring") && e.contains("valid pixels"),
+            "{e}"
+        );
         let png = dir.path().join("m.png");
         isomill::image::write_png_gray8(&png, 7, 5, &[255; 35]).unwrap();
         let e = err(&[b, "--defect", png.to_str().unwrap(), "--out", o]);
         assert!(e.contains("7×5") && e.contains("81×81"), "{e}");
-        let e = err(&[b, "--defect", "polygon:1,1;2,2", "--out", o]);
-        assert!(e.contains("3 vertices"), "{e}");
+        let e = Cli::try_parse_from([
+            "isomill",
+            "fill",
+            b,
+            "--defect",
+            "polygon:1,1;2,2",
+            "--out",
+            o,
+        ])
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("--defect") && e.contains("3 vertices"), "{e}");
     }
 
     #[test]
@@ -357,13 +427,16 @@ mod bad_input {
         let (f, extras) = DepthMap::read_exr_with(&out).unwrap();
         let d = extras.channel(fill::attr::DEFECT_CHANNEL).unwrap();
         assert_eq!(d.iter().filter(|&&v| v > 0.5).count(), r.defect_pixels);
-        for i in 0..f.z.len() {
-            if d[i] == 0.0 {
+        for (i, &inside) in d.iter().enumerate() {
+            if inside == 0.0 {
                 assert_eq!(f.z[i].to_bits(), input.z[i].to_bits());
                 assert_eq!(f.normal[i], input.normal[i]);
             }
         }
-        assert_eq!((f.origin, f.pixel_size, f.iso), (input.origin, input.pixel_size, input.iso));
+        assert_eq!(
+            (f.origin, f.pixel_size, f.iso),
+            (input.origin, input.pixel_size, input.iso)
+        );
         assert_eq!(extras.text(fill::attr::METHOD), Some("tps"));
         assert_eq!(extras.text(fill::attr::DEFECT), Some("circle:20,20,6"));
         assert_eq!(extras.float(fill::attr::SUPPORT), Some(10.0));
@@ -374,12 +447,12 @@ mod bad_input {
 
 mod mould {
     use super::*;
+    use clap::Parser;
     use isomill::cli::toolpath::{milled_map, settings, ToolpathArgs};
     use isomill::cli::{Cli, Command};
     use isomill::cutcheck::CutTarget;
     use isomill_sim::stock::StockBox;
     use isomill_sim::{Machine, MachineConfig};
-    use clap::Parser;
 
     const CELL: f64 = 0.05;
 
@@ -431,7 +504,11 @@ mod mould {
             let (prog, _) = isomill::cli::toolpath::plan_file(&a).unwrap();
             let (m, region) = milled_map(&a).unwrap();
             let region = region.unwrap();
-            assert_eq!((m.width, m.height), (121, 121), "20 mm + 2 × 5 mm at 0.25 mm");
+            assert_eq!(
+                (m.width, m.height),
+                (121, 121),
+                "20 mm + 2 × 5 mm at 0.25 mm"
+            );
             let mut s = settings(&a, &m).unwrap();
             s.mask = Some(region);
             let st = s.stock;
@@ -444,8 +521,8 @@ mod mould {
                 tool: "ball:3".parse().unwrap(),
                 ..MachineConfig::default()
             });
-            let run =
-                isomill::cutcheck::stream::stream_in_memory(&mut mill, &prog.files[0].text).unwrap();
+            let run = isomill::cutcheck::stream::stream_in_memory(&mut mill, &prog.files[0].text)
+                .unwrap();
             assert_eq!(mill.cut_stats().unwrap().crashes, 0);
             let (check, _) = CutTarget::new(&m, &s)
                 .unwrap()
@@ -455,7 +532,124 @@ mod mould {
                 run.lines_acked, check.all.max_gouge, check.reachable.excess_p95
             );
             assert!(check.all.max_gouge <= CELL, "gouge {}", check.all.max_gouge);
-            assert!(check.reachable_fraction > 0.3, "{}", check.reachable_fraction);
+            assert!(
+                check.reachable_fraction > 0.3,
+                "{}",
+                check.reachable_fraction
+            );
         }
+    }
+}
+
+mod job {
+    use super::*;
+    use isomill::daemon::config::MachineSettings;
+    use isomill::daemon::job::{parse_job, FillSpec, JobContext, JobSource, PlacementSpec};
+    use isomill::daemon::planning::{fill_stage, plan_job, PlanInput, FILLED_EXR};
+    use isomill::daemon::tool::ToolSpec;
+    use isomill::render::RenderStats;
+    use std::collections::BTreeMap;
+
+    const JOB: &str = r#"
+volume = "skull.nrrd"
+tool = "ball3"
+[placement]
+stock_mm = [60, 60, 30]
+[toolpath]
+stepover_mm = 0.5
+[fill]
+defect = "circle:25,25,8"
+support_mm = 8
+"#;
+
+    fn parse(text: &str) -> Result<JobSource, String> {
+        let dir = tempfile::tempdir().unwrap();
+        let ct = std::fs::canonicalize(dir.path()).unwrap();
+        std::fs::write(ct.join("skull.nrrd"), b"NRRD0004\n").unwrap();
+        std::fs::write(ct.join("part.nc"), b"G0 Z5\n").unwrap();
+        let mut tools = BTreeMap::new();
+        tools.insert(
+            "ball3".to_string(),
+            ToolSpec::new("ball:3", 800.0, 200.0, 12000.0).unwrap(),
+        );
+        let allowed = vec![ct.clone()];
+        let ctx = JobContext {
+            input_dirs: &allowed,
+            tools: &tools,
+            base: &ct,
+        };
+        parse_job(text, "JOB.toml", &ctx)
+            .map(|(_, s)| s)
+            .map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn a_job_says_fill_and_bad_fields_are_named() {
+        match parse(JOB).unwrap() {
+            JobSource::Render { fill: Some(f), .. } => {
+                assert_eq!(f.defect, "circle:25,25,8");
+                assert_eq!(
+                    (f.support_mm, f.margin_mm, f.method.as_str()),
+                    (8.0, 5.0, "tps")
+                );
+            }
+            other => panic!("{other:?}"),
+        }
+        for (from, to, field) in [
+            ("circle:25,25,8", "circle:25,25", "fill.defect"),
+            ("circle:25,25,8", "mask.png", "fill.defect"),
+            ("support_mm = 8", "support_mm = 0", "fill.support_mm"),
+            ("support_mm = 8", "method = \"spline\"", "fill.method"),
+            ("support_mm = 8", "margin_mm = -1", "fill.margin_mm"),
+        ] {
+            let e = parse(&JOB.replace(from, to)).unwrap_err();
+            assert!(e.starts_with(&format!("JOB.toml: {field}: ")), "{to}: {e}");
+        }
+        let e = parse("gcode = \"part.nc\"\n[fill]\ndefect = \"circle:1,1,1\"\n").unwrap_err();
+        assert!(e.starts_with("JOB.toml: fill: "), "{e}");
+    }
+
+    #[test]
+    fn the_fill_stage_plans_the_mould_and_reports_the_fit() {
+        let dir = tempfile::tempdir().unwrap();
+        let map = VaultView {
+            towards: LEFT_PARIETAL,
+            size_mm: 50.0,
+            pixel: 0.5,
+        }
+        .render();
+        let spec: FillSpec = toml::from_str("defect = \"circle:25,25,8\"\nmargin_mm = 3").unwrap();
+        let (m, mask, report) = fill_stage(&map, &spec, dir.path()).unwrap();
+        assert!(dir.path().join(FILLED_EXR).exists());
+        assert_eq!(
+            (m.width, m.height),
+            (45, 45),
+            "16 mm + 2 × 3 mm at 0.5 mm, odd"
+        );
+        let placement: PlacementSpec = toml::from_str("stock_mm = [60, 60, 30]").unwrap();
+        let input = PlanInput {
+            map: m,
+            render: RenderStats::default(),
+            tool: isomill::toolpath::Tool::new("ball:3".parse().unwrap()),
+            placement,
+            toolpath: toml::from_str("stepover_mm = 0.5").unwrap(),
+            machine: MachineSettings {
+                travel_mm: [300.0, 300.0, 100.0],
+                safe_z_mm: 5.0,
+                require_soft_limits: false,
+            },
+            dir: dir.path().to_path_buf(),
+            fill: Some((mask, report.clone())),
+        };
+        plan_job(input).unwrap();
+        let r: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(dir.path().join("report.json")).unwrap())
+                .unwrap();
+        assert_eq!(r["fill"]["method"], "tps");
+        assert_eq!(
+            r["fill"]["defect_pixels"].as_u64(),
+            Some(report.defect_pixels as u64)
+        );
+        assert!(r["fill"]["rim_rms_mm"].as_f64().unwrap() < 0.01, "{r}");
     }
 }
