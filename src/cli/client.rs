@@ -5,14 +5,12 @@ use std::time::Duration;
 
 use anyhow::{bail, Context};
 use clap::{Args, Subcommand};
-use serde_json::Value;
-
-use crate::daemon::api::{Axis, DaemonStatus, Event, Request};
+use crate::daemon::api::{Answer, Axis, Event, Reply, Request};
 use crate::daemon::client::Client;
 use crate::daemon::fields::printable;
 use crate::daemon::job::Stage;
 use crate::daemon::journal::JobRecord;
-use crate::daemon::store::Unreadable;
+use crate::daemon::stop::StopReason;
 
 /// Default socket when neither `--socket` nor `ISOMILL_SOCKET` is given.
 pub const DEFAULT_SOCKET: &str = "/run/isomill/api.sock";
@@ -196,12 +194,24 @@ pub fn run(cmd: ClientCommand) -> anyhow::Result<()> {
         ClientCommand::Clear(c) => (Request::Clear, c),
     };
     let mut client = connect(&conn)?;
-    let reply = client.request(&req)?;
+    let answer = client.call(&req)?;
     if conn.json {
-        outln!("{reply}");
+        outln!("{}", serde_json::to_string(&Reply::Ok(answer))?);
         return Ok(());
     }
-    print_human(&req, &reply)
+    print_human(&answer)
+}
+
+/// Why a job stopped, for a terminal: the reason and, when an older daemon recorded the
+/// reason as text, the line it recorded beside it.
+fn reason_text(j: &JobRecord) -> Option<String> {
+    let r = j.reason.as_ref()?;
+    // Names and reasons come from clients and from the mill: shown, never acted on.
+    let mut s = printable(&r.to_string()).into_owned();
+    if let (StopReason::Recorded { .. }, Some(l)) = (r, j.error_line) {
+        s.push_str(&format!(" (line {l})"));
+    }
+    Some(s)
 }
 
 fn job_line(j: &JobRecord) -> String {
@@ -216,19 +226,16 @@ fn job_line(j: &JobRecord) -> String {
         j.stage.to_string(),
         printable(&j.name)
     );
-    if let Some(r) = &j.reason {
-        s.push_str(&format!("\n            {}", printable(r)));
-        if let Some(l) = j.error_line {
-            s.push_str(&format!(" (line {l})"));
-        }
+    if let Some(r) = reason_text(j) {
+        s.push_str(&format!("\n            {r}"));
     }
     s
 }
 
-fn print_human(req: &Request, reply: &Value) -> anyhow::Result<()> {
-    match req {
-        Request::Status => {
-            let st: DaemonStatus = serde_json::from_value(reply["status"].clone())?;
+fn print_human(answer: &Answer) -> anyhow::Result<()> {
+    match answer {
+        Answer::Status(s) => {
+            let st = &s.status;
             match &st.queue_stopped {
                 Some(why) => outln!("queue: STOPPED: {}", printable(why)),
                 None => outln!("queue: running, {} queued", st.queued),
@@ -254,43 +261,47 @@ fn print_human(req: &Request, reply: &Value) -> anyhow::Result<()> {
                 outln!("{}", job_line(j));
             }
         }
-        Request::Jobs => {
-            let jobs: Vec<JobRecord> = serde_json::from_value(reply["jobs"].clone())?;
-            if jobs.is_empty() {
+        Answer::Jobs(list) => {
+            if list.jobs.is_empty() {
                 outln!("no jobs");
             }
-            for j in &jobs {
+            for j in &list.jobs {
                 outln!("{}", job_line(j));
             }
             // Damaged journals stay listed: the job exists on disk, only its record is lost.
-            let damaged: Vec<Unreadable> = match &reply["unreadable"] {
-                Value::Null => Vec::new(),
-                v => serde_json::from_value(v.clone())?,
-            };
-            for u in &damaged {
-                println!(
+            for u in &list.unreadable {
+                outln!(
                     "{:>6}  journal unreadable: {} ({})",
                     u.id,
-                    u.reason,
-                    u.dir.display()
+                    printable(&u.reason),
+                    printable(&u.dir.display().to_string())
                 );
             }
         }
-        Request::Submit { .. } | Request::ResumeJob { .. } => {
-            let j: JobRecord = serde_json::from_value(reply["job"].clone())?;
-            outln!("queued job {} ({})", j.id, j.source.kind());
+        Answer::Queued(q) => {
+            outln!("queued job {} ({})", q.job.id, q.job.source.kind());
+            if let Some(n) = &q.note {
+                outln!("{n}");
+            }
         }
-        Request::Clear => outln!("cleared: {}", reply["aborted"]),
-        Request::Home | Request::Zero { .. } => {
-            let d = &reply["done"];
+        Answer::Cleared(c) => outln!("cleared: {:?}", c.aborted),
+        Answer::Aborting(a) => match a.aborting {
+            Some(id) => outln!("aborting job {id}"),
+            None => outln!("no job running; mill stopped"),
+        },
+        Answer::Operated(o) => {
+            let xyz = |p: Option<[f64; 3]>| match p {
+                Some([x, y, z]) => format!("{x:.3},{y:.3},{z:.3}"),
+                None => "unknown".into(),
+            };
             outln!(
                 "done: G54 {} -> {}, machine position {}",
-                d["g54_before"],
-                d["g54_after"],
-                d["mpos"]
+                xyz(o.done.g54_before),
+                xyz(o.done.g54_after),
+                xyz(o.done.mpos)
             );
         }
-        _ => outln!("ok"),
+        Answer::Subscribed(_) | Answer::Empty(_) => outln!("ok"),
     }
     Ok(())
 }
@@ -326,15 +337,11 @@ fn outcome(j: &JobRecord) -> anyhow::Result<()> {
     if j.stage == Stage::Done {
         return Ok(());
     }
-    let line = j
-        .error_line
-        .map(|l| format!(" (line {l})"))
-        .unwrap_or_default();
     bail!(
-        "job {} {}: {}{line}",
+        "job {} {}: {}",
         j.id,
         j.stage,
-        printable(j.reason.as_deref().unwrap_or("no reason given"))
+        reason_text(j).unwrap_or_else(|| "no reason given".into())
     )
 }
 
@@ -468,8 +475,17 @@ mod tests {
         };
         assert!(outcome(&job).is_ok());
         job.stage = Stage::Failed;
-        job.reason = Some("error:22".into());
+        job.reason = Some(StopReason::MillError {
+            line: 17,
+            error: "error:22".into(),
+        });
         job.error_line = Some(17);
+        let e = outcome(&job).unwrap_err().to_string();
+        assert_eq!(e, "job 4 failed: the mill refused line 17: error:22");
+        // A reason an older daemon wrote as text keeps the line it recorded beside it.
+        job.reason = Some(StopReason::Recorded {
+            message: "error:22".into(),
+        });
         let e = outcome(&job).unwrap_err().to_string();
         assert_eq!(e, "job 4 failed: error:22 (line 17)");
     }

@@ -12,19 +12,16 @@
 use std::io::{IsTerminal as _, Write as _};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context as _};
 
-use crate::daemon::api::{Event, Request};
+use crate::daemon::api::{Answer, Event, Queued, Request};
 use crate::daemon::background::Background;
 use crate::daemon::client::Client;
 use crate::daemon::config::{self, MachineSettings};
 use crate::daemon::job::Stage;
 use crate::daemon::journal::JobRecord;
-use crate::daemon::link::MillLink;
-use crate::daemon::serial::SerialLink;
 
 /// How long the serial link may take to find the mill Idle after the daemon starts.
 const CONNECT_TIMEOUT: Duration = Duration::from_secs(30);
@@ -112,11 +109,9 @@ pub fn run_gcode_job(
     // The daemon's config resolves paths against its own base, not our working directory.
     let port = std::path::absolute(port).with_context(|| port.display().to_string())?;
     let s = settings(&port, machine, &data_dir, &input_dir, &socket)?;
-    let (serial, mach, timing) = (s.serial.clone(), s.machine.clone(), s.timing.clone());
-    let daemon = Background::start(s, move || -> Arc<dyn MillLink> {
-        Arc::new(SerialLink::spawn(serial, mach, timing))
-    })
-    .context("starting the daemon")?;
+    let link_settings = s.clone();
+    let daemon = Background::start(s, move || crate::daemon::serial_link(&link_settings))
+        .context("starting the daemon")?;
     let run = follow_job(&daemon, &nc);
     let stopped = daemon.stop().context("stopping the daemon");
     let (job, stages, wall_seconds) = run?;
@@ -132,17 +127,16 @@ pub fn run_gcode_job(
 fn wait_idle(c: &mut Client) -> anyhow::Result<()> {
     let t0 = Instant::now();
     loop {
-        let st = c.request(&Request::Status)?;
-        let m = &st["status"]["mill"];
-        if m["connected"] == true && m["state"] == "Idle" {
+        let m = c.status()?.mill;
+        if m.connected && m.state == "Idle" {
             return Ok(());
         }
         if t0.elapsed() > CONNECT_TIMEOUT {
             bail!(
                 "the daemon's link did not find the mill Idle within {} s: {} ({})",
                 CONNECT_TIMEOUT.as_secs(),
-                m["state"],
-                m["last_problem"]
+                m.state,
+                m.last_problem.as_deref().unwrap_or("no problem reported")
             );
         }
         std::thread::sleep(Duration::from_millis(50));
@@ -156,15 +150,16 @@ fn follow_job(d: &Background, nc: &Path) -> anyhow::Result<(JobRecord, Vec<Stage
     let mut sub = d.client(REPLY_TIMEOUT)?;
     sub.request(&Request::Subscribe)?;
     let t0 = Instant::now();
-    let reply = c.request(&Request::Submit {
+    let reply = c.call(&Request::Submit {
         job_toml: None,
         gcode: Some(nc.to_path_buf()),
         base_dir: None,
         name: Some("demo".into()),
     })?;
-    let id = reply["job"]["id"]
-        .as_u64()
-        .context("the daemon's submit reply has no job id")?;
+    let Answer::Queued(Queued { job, .. }) = reply else {
+        bail!("the daemon answered a submit with {reply:?}");
+    };
+    let id = job.id;
     let mut progress = Progress::new(id);
     let mut stages = vec![Stage::Queued];
     loop {
@@ -182,15 +177,11 @@ fn follow_job(d: &Background, nc: &Path) -> anyhow::Result<(JobRecord, Vec<Stage
         if job.stage.is_terminal() {
             progress.finish();
             if job.stage != Stage::Done {
-                let line = job
-                    .error_line
-                    .map(|l| format!(" at line {l} of job.nc"))
-                    .unwrap_or_default();
-                bail!(
-                    "the daemon's job {id} {}{line}: {}",
-                    job.stage,
-                    job.reason.as_deref().unwrap_or("no reason given")
-                );
+                let why = job
+                    .reason
+                    .as_ref()
+                    .map_or_else(|| "no reason given".into(), ToString::to_string);
+                bail!("the daemon's job {id} {} (job.nc): {why}", job.stage);
             }
             return Ok((job, stages, t0.elapsed().as_secs_f64()));
         }

@@ -1,16 +1,12 @@
 //! `isomill serve`: the daemon in the foreground (run it under a service manager).
 
 use std::path::PathBuf;
-use std::sync::Arc;
 
 use anyhow::Context;
 use clap::Args;
 use tokio::sync::watch;
 
-use crate::daemon::link::MillLink;
-use crate::daemon::serial::SerialLink;
-use crate::daemon::server::{self, Listeners};
-use crate::daemon::{config, Daemon};
+use crate::daemon::{self, config, server};
 
 #[derive(Debug, Args)]
 pub struct ServeArgs {
@@ -29,27 +25,8 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
 }
 
 async fn serve(settings: config::Settings) -> anyhow::Result<()> {
-    let link: Arc<dyn MillLink> = Arc::new(SerialLink::spawn(
-        settings.serial.clone(),
-        settings.machine.clone(),
-        settings.timing.clone(),
-    ));
-    let (d, recovery) = Daemon::open(settings, link).await?;
-    for w in &recovery.warnings {
-        tracing::warn!("{w}");
-    }
-    for (path, why) in &recovery.unreadable {
-        tracing::error!(
-            "{}: journal unreadable, job left as is (listed by `jobs`): {why}",
-            path.display()
-        );
-    }
-    for id in &recovery.interrupted {
-        tracing::warn!(
-            "job {id} was running when the daemon stopped: marked interrupted, queue stopped"
-        );
-    }
-    let listeners = Listeners::bind(&d.settings.api).await?;
+    let link = daemon::serial_link(&settings);
+    let (d, listeners) = daemon::start(settings, link).await?;
     let (tx, rx) = watch::channel(false);
     tokio::spawn(async move {
         wait_for_signal().await;

@@ -1,18 +1,21 @@
 //! The API's wire format: one JSON object per line each way.
 //!
 //! A request is `{"cmd": "...", ...}` with an optional `"token"` (required on TCP). A reply is
-//! `{"ok": true, ...}` or `{"ok": false, "error": "..."}`. After `subscribe`, the daemon sends
-//! `{"event": ...}` lines until the client goes away.
+//! `{"ok": true, ...}` with the fields of the request's [`Answer`], or
+//! `{"ok": false, "error": "..."}` ([`Reply`]). After `subscribe`, the daemon sends
+//! `{"event": ...}` lines ([`Event`]) until the client goes away. The daemon writes these
+//! types and the client reads the same ones.
 
 use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
-use serde_json::{json, Value};
+use serde_json::Value;
 use thiserror::Error;
 use tokio::io::{AsyncBufRead, AsyncBufReadExt};
 
 use super::journal::JobRecord;
-use super::link::MillStatus;
+use super::link::{MillStatus, SetupDone};
+use super::store::Unreadable;
 use super::position::PositionTrust;
 
 /// Longest request line accepted, newline excluded.
@@ -190,16 +193,144 @@ pub fn parse_request(line: &[u8]) -> Result<(Option<String>, Request), RequestEr
     Ok((token, req))
 }
 
-pub fn ok(extra: Value) -> Value {
-    let mut v = json!({ "ok": true });
-    if let (Some(o), Value::Object(e)) = (v.as_object_mut(), extra) {
-        o.extend(e);
-    }
-    v
+/// `submit`, `resume-job`: the job queued.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Queued {
+    pub job: JobRecord,
+    /// What the operator does next, when the job does not run by itself.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub note: Option<String>,
 }
 
-pub fn error(message: impl std::fmt::Display) -> Value {
-    json!({ "ok": false, "error": message.to_string() })
+/// `status`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StatusReply {
+    pub status: DaemonStatus,
+}
+
+/// `jobs`: every job, and the job directories whose journal cannot be read.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JobList {
+    pub jobs: Vec<JobRecord>,
+    #[serde(default)]
+    pub unreadable: Vec<Unreadable>,
+}
+
+/// `abort`: the job aborted, if one was running (the mill is stopped either way).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Aborting {
+    pub aborting: Option<u64>,
+}
+
+/// `clear`: the queued jobs aborted.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Cleared {
+    pub aborted: Vec<u64>,
+}
+
+/// `home`, `zero`: what the mill did.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Operated {
+    pub done: SetupDone,
+}
+
+/// `subscribe`: events follow.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Subscribed {
+    pub subscribed: bool,
+}
+
+/// A request that answers nothing but that it was done (or handed to the mill).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Empty {}
+
+/// The answer to a request that succeeded. On the wire its fields sit beside `"ok": true`;
+/// which variant a reply holds follows from the request ([`Answer::parse`]).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(untagged)]
+pub enum Answer {
+    Queued(Queued),
+    Status(StatusReply),
+    Jobs(JobList),
+    Aborting(Aborting),
+    Cleared(Cleared),
+    Operated(Operated),
+    Subscribed(Subscribed),
+    Empty(Empty),
+}
+
+impl Answer {
+    /// Reads the answer to `req` from the fields of an `ok` reply.
+    pub fn parse(req: &Request, fields: Value) -> Result<Answer, serde_json::Error> {
+        use serde_json::from_value as from;
+        Ok(match req {
+            Request::Submit { .. } | Request::ResumeJob { .. } => Answer::Queued(from(fields)?),
+            Request::Status => Answer::Status(from(fields)?),
+            Request::Jobs => Answer::Jobs(from(fields)?),
+            Request::Abort => Answer::Aborting(from(fields)?),
+            Request::Clear => Answer::Cleared(from(fields)?),
+            Request::Home | Request::Zero { .. } => Answer::Operated(from(fields)?),
+            Request::Subscribe => Answer::Subscribed(from(fields)?),
+            Request::Hold
+            | Request::Resume
+            | Request::Unlock
+            | Request::Override { .. }
+            | Request::ResumeQueue => Answer::Empty(from(fields)?),
+        })
+    }
+}
+
+/// One reply line: `{"ok": true, <answer's fields>}` or `{"ok": false, "error": "..."}`.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Reply {
+    Ok(Answer),
+    Err(String),
+}
+
+impl Reply {
+    pub fn error(message: impl std::fmt::Display) -> Reply {
+        Reply::Err(message.to_string())
+    }
+
+    /// Reads a reply line's JSON: the answer `req` expects, or the daemon's message.
+    pub fn parse(req: &Request, mut v: Value) -> Result<Reply, serde_json::Error> {
+        let obj = v
+            .as_object_mut()
+            .ok_or_else(|| serde::de::Error::custom("a reply is a JSON object"))?;
+        match obj.remove("ok") {
+            Some(Value::Bool(true)) => Ok(Reply::Ok(Answer::parse(req, v)?)),
+            Some(Value::Bool(false)) => {
+                let ErrorFields { error } = serde_json::from_value(v)?;
+                Ok(Reply::Err(error))
+            }
+            _ => Err(serde::de::Error::custom("a reply has `ok`: true or false")),
+        }
+    }
+}
+
+#[derive(Serialize, Deserialize)]
+struct ErrorFields {
+    error: String,
+}
+
+impl Serialize for Reply {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        #[derive(Serialize)]
+        struct Ok<'a> {
+            ok: bool,
+            #[serde(flatten)]
+            answer: &'a Answer,
+        }
+        #[derive(Serialize)]
+        struct Err<'a> {
+            ok: bool,
+            error: &'a str,
+        }
+        match self {
+            Reply::Ok(answer) => Ok { ok: true, answer }.serialize(s),
+            Reply::Err(error) => Err { ok: false, error }.serialize(s),
+        }
+    }
 }
 
 #[cfg(test)]
@@ -253,6 +384,66 @@ mod tests {
             Err(RequestError::BadJson(_))
         ));
         assert_eq!(parse_request(&[0xff, 0xfe]), Err(RequestError::NotUtf8));
+    }
+
+    #[test]
+    fn replies_read_back_into_the_types_they_were_written_from() {
+        use crate::daemon::job::JobSource;
+        let job = JobRecord::new(
+            4,
+            "j".into(),
+            JobSource::Gcode {
+                path: "/in/a.nc".into(),
+            },
+            0,
+        );
+        let cases = [
+            (
+                Request::Jobs,
+                Answer::Jobs(JobList {
+                    jobs: vec![job.clone()],
+                    unreadable: vec![],
+                }),
+            ),
+            (
+                Request::Clear,
+                Answer::Cleared(Cleared {
+                    aborted: vec![2, 3],
+                }),
+            ),
+            (Request::Abort, Answer::Aborting(Aborting { aborting: None })),
+            (
+                Request::ResumeJob {
+                    id: 1,
+                    from_line: None,
+                    position_confirmed: false,
+                },
+                Answer::Queued(Queued {
+                    job,
+                    note: Some("n".into()),
+                }),
+            ),
+            (Request::Hold, Answer::Empty(Empty {})),
+        ];
+        for (req, answer) in cases {
+            let reply = Reply::Ok(answer);
+            let v = serde_json::to_value(&reply).unwrap();
+            assert_eq!(v["ok"], true, "{v}");
+            assert_eq!(Reply::parse(&req, v).unwrap(), reply);
+        }
+        // The wire keeps its shape: the answer's fields beside `ok`.
+        let v = serde_json::to_value(Reply::Ok(Answer::Cleared(Cleared { aborted: vec![5] })))
+            .unwrap();
+        assert_eq!(v.to_string(), r#"{"ok":true,"aborted":[5]}"#);
+        let e = serde_json::to_value(Reply::error("no")).unwrap();
+        assert_eq!(e.to_string(), r#"{"ok":false,"error":"no"}"#);
+        assert_eq!(
+            Reply::parse(&Request::Status, e).unwrap(),
+            Reply::Err("no".into())
+        );
+        // A reply without the answer the request expects is not taken for one.
+        let v = serde_json::json!({"ok": true, "aborted": [1]});
+        assert!(Reply::parse(&Request::Status, v).is_err());
     }
 
     #[test]

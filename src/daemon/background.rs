@@ -13,8 +13,8 @@ use tokio::sync::watch;
 use super::client::{Client, ClientError};
 use super::config::Settings;
 use super::link::MillLink;
-use super::server::{self, Listeners};
-use super::{Daemon, DaemonError};
+use super::server;
+use super::DaemonError;
 
 pub struct Background {
     shutdown: watch::Sender<bool>,
@@ -45,12 +45,7 @@ impl Background {
                     .build()
                     .map_err(|e| DaemonError::Setup(format!("async runtime: {e}")))?;
                 rt.block_on(async move {
-                    let started = async {
-                        let (d, _) = Daemon::open(settings, make_link()).await?;
-                        let l = Listeners::bind(&d.settings.api).await?;
-                        Ok::<_, DaemonError>((d, l))
-                    };
-                    let (d, l) = match started.await {
+                    let (d, l) = match super::start(settings, make_link()).await {
                         Ok(v) => v,
                         Err(e) => {
                             // The caller learns why from the thread's result.

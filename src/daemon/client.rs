@@ -1,4 +1,6 @@
-//! A blocking client for the daemon's API (the CLI and tests use it).
+//! A blocking client for the daemon's API (the CLI and tests use it). Replies are read into
+//! the API's own types ([`Answer`]); [`Client::request`] keeps the JSON as sent, for tests
+//! of the wire format.
 
 use std::io::{BufRead, BufReader, Write};
 use std::net::TcpStream;
@@ -9,7 +11,7 @@ use std::time::Duration;
 use serde_json::Value;
 use thiserror::Error;
 
-use super::api::{Event, Request};
+use super::api::{Answer, DaemonStatus, Event, JobList, Reply, Request};
 
 #[derive(Debug, Error)]
 pub enum ClientError {
@@ -105,22 +107,41 @@ impl Client {
         serde_json::from_str(&line).map_err(|_| ClientError::Garbled(line.trim().to_string()))
     }
 
-    /// Sends a request; returns the reply when it is `ok`, the daemon's message otherwise.
+    /// Sends a request; returns the reply's JSON when it is `ok`, the daemon's message
+    /// otherwise.
     pub fn request(&mut self, req: &Request) -> Result<Value, ClientError> {
+        self.exchange(req).map(|(v, _)| v)
+    }
+
+    /// Sends a request; returns its answer when it is `ok`, the daemon's message otherwise.
+    pub fn call(&mut self, req: &Request) -> Result<Answer, ClientError> {
+        self.exchange(req).map(|(_, a)| a)
+    }
+
+    fn exchange(&mut self, req: &Request) -> Result<(Value, Answer), ClientError> {
         let mut v = serde_json::to_value(req).map_err(|e| ClientError::Garbled(e.to_string()))?;
         if let (Some(t), Some(o)) = (&self.token, v.as_object_mut()) {
             o.insert("token".into(), Value::String(t.clone()));
         }
         let reply = self.raw(v.to_string().as_bytes())?;
-        if reply.get("ok") == Some(&Value::Bool(true)) {
-            Ok(reply)
-        } else {
-            let msg = reply
-                .get("error")
-                .and_then(Value::as_str)
-                .unwrap_or("refused without a reason")
-                .to_string();
-            Err(ClientError::Refused(msg))
+        match Reply::parse(req, reply.clone()) {
+            Ok(Reply::Ok(answer)) => Ok((reply, answer)),
+            Ok(Reply::Err(msg)) => Err(ClientError::Refused(msg)),
+            Err(_) => Err(ClientError::Garbled(reply.to_string())),
+        }
+    }
+
+    pub fn status(&mut self) -> Result<DaemonStatus, ClientError> {
+        match self.call(&Request::Status)? {
+            Answer::Status(s) => Ok(s.status),
+            other => Err(ClientError::Garbled(format!("{other:?}"))),
+        }
+    }
+
+    pub fn jobs(&mut self) -> Result<JobList, ClientError> {
+        match self.call(&Request::Jobs)? {
+            Answer::Jobs(list) => Ok(list),
+            other => Err(ClientError::Garbled(format!("{other:?}"))),
         }
     }
 

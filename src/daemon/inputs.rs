@@ -75,7 +75,7 @@ pub fn stage(
             crate::volume::nrrd::write(&staged.dir.join(VOLUME_COPY), &vol, options)
                 .map_err(|e| e.to_string())?;
         }
-        JobSource::Gcode { path } => {
+        JobSource::Gcode { path } | JobSource::Resume { path, .. } => {
             let (mut file, _) = open_contained(path, allowed).map_err(|e| format!("gcode: {e}"))?;
             let dst = staged.dir.join(JOB_NC);
             write_atomic(&dst, |w| {

@@ -126,6 +126,14 @@ pub enum JobSource {
     Gcode {
         path: PathBuf,
     },
+    /// The program of an earlier job of this daemon, streamed from after a line
+    /// (`resume-job`): checked against the stock that job planned, when it planned one.
+    Resume {
+        /// The job whose program this is.
+        job: u64,
+        /// Its `job.nc`.
+        path: PathBuf,
+    },
 }
 
 impl JobSource {
@@ -133,6 +141,15 @@ impl JobSource {
         match self {
             JobSource::Render { .. } => "render",
             JobSource::Gcode { .. } => "gcode",
+            JobSource::Resume { .. } => "resume",
+        }
+    }
+
+    /// The G-code file a program job streams (a render job writes its own).
+    pub fn program(&self) -> Option<&Path> {
+        match self {
+            JobSource::Render { .. } => None,
+            JobSource::Gcode { path } | JobSource::Resume { path, .. } => Some(path),
         }
     }
 }

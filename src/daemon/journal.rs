@@ -19,6 +19,7 @@ use thiserror::Error;
 use super::job::{JobSource, Stage};
 use super::link::MillSetup;
 use super::position::PositionRecord;
+use super::stop::{typed_or_text, StopReason};
 use crate::fsutil::write_atomic;
 
 pub const JOURNAL_FILE: &str = "journal.jsonl";
@@ -50,8 +51,10 @@ pub struct JobRecord {
     pub source: JobSource,
     pub stage: Stage,
     /// Why the job failed, was aborted or interrupted.
-    pub reason: Option<String>,
-    /// The program line the failure is about (1-based), when there is one.
+    #[serde(default, deserialize_with = "typed_or_text")]
+    pub reason: Option<StopReason>,
+    /// The program line the stop is about (1-based), when there is one: the reason's line,
+    /// or the line an older daemon recorded beside a reason in text.
     pub error_line: Option<u64>,
     /// Lines in the program to stream, once known.
     pub total_lines: Option<u64>,
@@ -115,8 +118,12 @@ pub enum Entry {
     Stage {
         stage: Stage,
         at_ms: u64,
-        #[serde(default, skip_serializing_if = "Option::is_none")]
-        reason: Option<String>,
+        #[serde(
+            default,
+            deserialize_with = "typed_or_text",
+            skip_serializing_if = "Option::is_none"
+        )]
+        reason: Option<StopReason>,
         #[serde(default, skip_serializing_if = "Option::is_none")]
         line: Option<u64>,
     },
@@ -353,18 +360,17 @@ impl Journal {
         Ok(&self.record)
     }
 
-    /// Moves to `stage`, with a reason and a line for the terminal ones.
+    /// Moves to `stage`, with a reason for the terminal ones.
     pub fn stage(
         &mut self,
         stage: Stage,
-        reason: Option<String>,
-        line: Option<u64>,
+        reason: Option<StopReason>,
     ) -> Result<&JobRecord, JournalError> {
         self.append(Entry::Stage {
             stage,
             at_ms: now_ms(),
+            line: reason.as_ref().and_then(StopReason::line),
             reason,
-            line,
         })
     }
 
@@ -414,9 +420,9 @@ mod tests {
     fn compaction_keeps_state() {
         let dir = tempfile::tempdir().unwrap();
         let mut j = Journal::create(dir.path(), gcode_job(1)).unwrap();
-        j.stage(Stage::Checking, None, None).unwrap();
+        j.stage(Stage::Checking, None).unwrap();
         j.append(Entry::Total { lines: 5000 }).unwrap();
-        j.stage(Stage::Streaming, None, None).unwrap();
+        j.stage(Stage::Streaming, None).unwrap();
         for i in 1..=COMPACT_AFTER as u64 + 10 {
             j.progress(i, i.saturating_sub(3)).unwrap();
         }
@@ -452,6 +458,44 @@ mod tests {
     }
 
     #[test]
+    fn stop_reasons_are_kept_typed_and_old_text_reasons_load() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut j = Journal::create(dir.path(), gcode_job(1)).unwrap();
+        j.stage(Stage::Checking, None).unwrap();
+        j.stage(Stage::Streaming, None).unwrap();
+        let reason = StopReason::MillError {
+            line: 12,
+            error: "error:22".into(),
+        };
+        j.stage(Stage::Failed, Some(reason.clone())).unwrap();
+        let (back, _) = Journal::open(dir.path()).unwrap();
+        assert_eq!(back.record().reason.as_ref(), Some(&reason));
+        assert_eq!(back.record().error_line, Some(12));
+        // A journal of a daemon that wrote reasons as text: in a change entry and in a
+        // snapshot.
+        let old = tempfile::tempdir().unwrap();
+        let snapshot = r#"{"ev":"snapshot","job":{"id":3,"name":"t","source":{"kind":"gcode","path":"/x.nc"},"stage":"streaming","reason":null,"error_line":null,"total_lines":9,"acked_line":0,"executed_line":0,"from_line":0,"submitted_ms":1,"updated_ms":1}}"#;
+        let failed = r#"{"ev":"stage","stage":"failed","at_ms":2,"reason":"error:22 (undefined feed rate)","line":7}"#;
+        std::fs::write(
+            old.path().join(JOURNAL_FILE),
+            format!("{snapshot}\n{failed}\n"),
+        )
+        .unwrap();
+        let (mut back, _) = Journal::open(old.path()).unwrap();
+        let want = StopReason::Recorded {
+            message: "error:22 (undefined feed rate)".into(),
+        };
+        assert_eq!(back.record().reason.as_ref(), Some(&want));
+        assert_eq!(back.record().error_line, Some(7));
+        assert_eq!(back.record().stage, Stage::Failed);
+        back.compact().unwrap();
+        let text = std::fs::read_to_string(back.path()).unwrap();
+        assert!(text.contains(r#""reason":{"kind":"recorded""#), "{text}");
+        let (again, _) = Journal::open(old.path()).unwrap();
+        assert_eq!(again.record(), back.record());
+    }
+
+    #[test]
     fn refuses_backwards_progress() {
         let dir = tempfile::tempdir().unwrap();
         let mut j = Journal::create(dir.path(), gcode_job(1)).unwrap();
@@ -465,7 +509,7 @@ mod tests {
             Err(JournalError::Progress { .. })
         ));
         assert!(matches!(
-            j.stage(Stage::Done, None, None),
+            j.stage(Stage::Done, None),
             Err(JournalError::Transition { .. })
         ));
         // Refused entries leave neither the state nor the file changed.

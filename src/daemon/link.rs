@@ -147,8 +147,8 @@ pub enum StreamEvent {
     Progress { acked: u64, executed: u64 },
     /// Every line acknowledged and the mill back to Idle with an empty buffer.
     Done,
-    /// The job must stop; `line` is the file line concerned, when known.
-    Failed { line: Option<u64>, reason: String },
+    /// The job must stop, for `reason` (which names the file line concerned, when known).
+    Failed { reason: super::stop::StopReason },
     /// The link to the mill was lost mid-job (port closed, silent mill): the job is
     /// interrupted, to be resumed by the operator once the mill is back.
     LinkLost { line: Option<u64>, reason: String },

@@ -4,6 +4,7 @@
 //! before it is reported, a daemon that restarts marks whatever was running as interrupted
 //! and stops the queue, and only an operator's request starts motion again.
 
+pub mod abort;
 pub mod api;
 pub mod background;
 pub mod bounds;
@@ -23,6 +24,7 @@ pub mod ratelimit;
 pub mod resume;
 pub mod runner;
 pub mod serial;
+pub mod stop;
 pub mod server;
 pub mod store;
 pub mod tool;
@@ -32,16 +34,17 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 
-use serde_json::{json, Value};
 use thiserror::Error;
 use tokio::sync::{broadcast, Notify};
 
-use api::{DaemonStatus, Event, Request};
+use abort::Aborts;
+use api::{Answer, DaemonStatus, Event, Reply, Request};
 use config::Settings;
 use job::{parse_job, JobContext, JobSource, Stage};
 use journal::JobRecord;
 use link::{MillCommand, MillLink, SetupOp};
 use paths::check_input;
+use stop::StopReason;
 use store::{Recovery, Store, StoreError};
 
 #[derive(Debug, Error)]
@@ -61,6 +64,47 @@ pub enum DaemonError {
     Task(String),
 }
 
+/// Opens the daemon on `link` (the data directory locked, the job store recovered from a
+/// crash) and binds its API: the one start-up of `isomill serve` and of a daemon embedded
+/// in another program ([`background`]), so both log what a crash left behind and neither
+/// touches the mill before it can serve.
+pub async fn start(
+    settings: Settings,
+    link: Arc<dyn MillLink>,
+) -> Result<(Arc<Daemon>, server::Listeners), DaemonError> {
+    let (d, recovery) = Daemon::open(settings, link).await?;
+    log_recovery(&recovery);
+    let listeners = server::Listeners::bind(&d.settings.api).await?;
+    Ok((d, listeners))
+}
+
+/// The link to the mill on the configured serial port, as `serve` and the demo open it.
+pub fn serial_link(settings: &Settings) -> Arc<dyn MillLink> {
+    Arc::new(serial::SerialLink::spawn(
+        settings.serial.clone(),
+        settings.machine.clone(),
+        settings.timing.clone(),
+    ))
+}
+
+fn log_recovery(recovery: &Recovery) {
+    for w in &recovery.warnings {
+        tracing::warn!("{w}");
+    }
+    for (path, why) in &recovery.unreadable {
+        tracing::error!(
+            "{}: journal unreadable, job left as is (listed by `jobs`): {why}",
+            path.display()
+        );
+    }
+    for id in &recovery.interrupted {
+        tracing::warn!(
+            job = id,
+            "job {id} was running when the daemon stopped: marked interrupted, queue stopped"
+        );
+    }
+}
+
 /// Shared state of a running daemon.
 pub struct Daemon {
     pub settings: Arc<Settings>,
@@ -69,8 +113,8 @@ pub struct Daemon {
     events: broadcast::Sender<Event>,
     /// Wakes the runner when a job is queued or the queue resumes.
     wake: Notify,
-    /// Set by `abort` for the job running now; the runner clears it.
-    abort_requested: AtomicBool,
+    /// The running job's abort switch.
+    pub(crate) aborts: Aborts,
     /// An operator's hold through the API is in force (cleared by resume and by a new stream):
     /// the runner's watchdog lets such a hold last, not one the daemon did not ask for.
     operator_hold: AtomicBool,
@@ -100,7 +144,7 @@ impl Daemon {
             link,
             events,
             wake: Notify::new(),
-            abort_requested: AtomicBool::new(false),
+            aborts: Aborts::default(),
             operator_hold: AtomicBool::new(false),
             _lock: held,
         });
@@ -142,10 +186,6 @@ impl Daemon {
         self.wake.notified().await;
     }
 
-    pub(crate) fn take_abort(&self) -> bool {
-        self.abort_requested.swap(false, Ordering::SeqCst)
-    }
-
     pub(crate) fn operator_hold(&self) -> bool {
         self.operator_hold.load(Ordering::SeqCst)
     }
@@ -154,21 +194,16 @@ impl Daemon {
         self.operator_hold.store(false, Ordering::SeqCst);
     }
 
-    pub(crate) fn abort_pending(&self) -> bool {
-        self.abort_requested.load(Ordering::SeqCst)
+    /// Moves a job on, durably, and tells subscribers.
+    pub async fn advance(&self, id: u64, stage: Stage) -> Result<JobRecord, DaemonError> {
+        let rec = self.with_store(move |s| s.stage(id, stage)).await?;
+        self.publish_job(&rec);
+        Ok(rec)
     }
 
-    /// Moves a job on, durably, and tells subscribers.
-    pub async fn set_stage(
-        &self,
-        id: u64,
-        stage: Stage,
-        reason: Option<String>,
-        line: Option<u64>,
-    ) -> Result<JobRecord, DaemonError> {
-        let rec = self
-            .with_store(move |s| s.stage(id, stage, reason, line))
-            .await?;
+    /// Ends a job short, durably, and tells subscribers.
+    pub async fn stop(&self, id: u64, reason: StopReason) -> Result<JobRecord, DaemonError> {
+        let rec = self.with_store(move |s| s.stop(id, reason)).await?;
         self.publish_job(&rec);
         Ok(rec)
     }
@@ -246,17 +281,17 @@ impl Daemon {
     }
 
     /// Answers one request (all but `subscribe`, which the connection handles).
-    pub async fn handle(&self, req: Request) -> Value {
+    pub async fn handle(&self, req: Request) -> Reply {
         if let Err(e) = fields::check_request(&req) {
-            return api::error(e);
+            return Reply::error(e);
         }
         match self.handle_inner(req).await {
-            Ok(v) => api::ok(v),
-            Err(e) => api::error(e),
+            Ok(a) => Reply::Ok(a),
+            Err(e) => Reply::Err(e),
         }
     }
 
-    async fn handle_inner(&self, req: Request) -> Result<Value, String> {
+    async fn handle_inner(&self, req: Request) -> Result<Answer, String> {
         let s = |e: DaemonError| e.to_string();
         match req {
             Request::Submit {
@@ -265,10 +300,12 @@ impl Daemon {
                 base_dir,
                 name,
             } => {
-                let rec = self.submit(job_toml, gcode, base_dir, name).await?;
-                Ok(json!({ "job": rec }))
+                let job = self.submit(job_toml, gcode, base_dir, name).await?;
+                Ok(Answer::Queued(api::Queued { job, note: None }))
             }
-            Request::Status => Ok(json!({ "status": self.status().await.map_err(s)? })),
+            Request::Status => Ok(Answer::Status(api::StatusReply {
+                status: self.status().await.map_err(s)?,
+            })),
             Request::Jobs => {
                 let (jobs, unreadable) = self
                     .with_store(|st| {
@@ -279,7 +316,7 @@ impl Daemon {
                     })
                     .await
                     .map_err(s)?;
-                Ok(json!({ "jobs": jobs, "unreadable": unreadable }))
+                Ok(Answer::Jobs(api::JobList { jobs, unreadable }))
             }
             Request::Hold => {
                 let r = self.mill(MillCommand::Hold);
@@ -308,17 +345,13 @@ impl Daemon {
             // The range is checked with the other fields (`fields::check_request`).
             Request::Override { feed } => self.mill(MillCommand::FeedOverride(feed)),
             Request::Abort => {
-                let active = self
-                    .with_store(|st| Ok(st.active().map(|j| j.id)))
-                    .await
-                    .map_err(s)?;
-                if active.is_some() {
-                    self.abort_requested.store(true, Ordering::SeqCst);
-                }
+                let aborting = self.aborts.fire();
                 // The mill stops whether or not a job is running; a missing link is only an
                 // error when there is nothing else to stop.
-                match (self.link.command(MillCommand::Abort), active) {
-                    (Ok(()), _) | (Err(_), Some(_)) => Ok(json!({ "aborting": active })),
+                match (self.link.command(MillCommand::Abort), aborting) {
+                    (Ok(()), _) | (Err(_), Some(_)) => {
+                        Ok(Answer::Aborting(api::Aborting { aborting }))
+                    }
                     (Err(e), None) => Err(e.to_string()),
                 }
             }
@@ -348,15 +381,16 @@ impl Daemon {
                     );
                 }
                 let epoch = trust.epoch;
-                let rec = self
+                let job = self
                     .with_store(move |st| st.resume_job_checked(id, from_line, epoch))
                     .await
                     .map_err(s)?;
-                self.publish_job(&rec);
+                self.publish_job(&job);
                 self.wake.notify_one();
-                Ok(
-                    json!({ "job": rec, "note": "queued; the queue runs it once resumed (resume-queue)" }),
-                )
+                Ok(Answer::Queued(api::Queued {
+                    job,
+                    note: Some("queued; the queue runs it once resumed (resume-queue)".into()),
+                }))
             }
             Request::Home => self.operate(SetupOp::Home).await,
             Request::Zero { axes } => {
@@ -371,7 +405,7 @@ impl Daemon {
             Request::ResumeQueue => {
                 self.with_store(|st| st.resume_queue()).await.map_err(s)?;
                 self.wake.notify_one();
-                Ok(json!({}))
+                Ok(Answer::Empty(api::Empty {}))
             }
             Request::Clear => {
                 let ids = self.with_store(|st| st.clear()).await.map_err(s)?;
@@ -381,7 +415,7 @@ impl Daemon {
                     }
                 }
                 self.wake.notify_one();
-                Ok(json!({ "aborted": ids }))
+                Ok(Answer::Cleared(api::Cleared { aborted: ids }))
             }
             Request::Subscribe => Err("subscribe is handled by the connection".into()),
         }
@@ -389,7 +423,7 @@ impl Daemon {
 
     /// Homing or work zero: never under a job (streaming or held), answered once the mill
     /// has answered, logged with the G54 offset before and after.
-    async fn operate(&self, op: SetupOp) -> Result<Value, String> {
+    async fn operate(&self, op: SetupOp) -> Result<Answer, String> {
         let active = self
             .with_store(|st| Ok(st.active().map(|j| (j.id, j.stage))))
             .await
@@ -409,11 +443,11 @@ impl Daemon {
             done.g54_after,
             done.mpos
         );
-        Ok(json!({ "done": done }))
+        Ok(Answer::Operated(api::Operated { done }))
     }
 
-    fn mill(&self, cmd: MillCommand) -> Result<Value, String> {
+    fn mill(&self, cmd: MillCommand) -> Result<Answer, String> {
         self.link.command(cmd).map_err(|e| e.to_string())?;
-        Ok(json!({}))
+        Ok(Answer::Empty(api::Empty {}))
     }
 }

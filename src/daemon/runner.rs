@@ -20,37 +20,22 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use tokio::sync::{mpsc, watch};
+use tracing::Instrument as _;
 
+use super::abort::AbortSignal;
 use super::job::{JobSource, RenderSpec, Stage};
 use super::journal::JobRecord;
 use super::link::{MillCommand, MillSetup, MillStatus, StreamEvent};
 use super::position::{self, PositionRecord};
 use super::program::{check_options, code_lines};
 use super::resume::{machine_retract_z, resumed, LeadIn};
+use super::stop::{Check, StopReason};
 use super::store::{DEPTH_EXR, JOB_NC, SHADED_PNG};
 use super::watch::Geometry;
 use super::{bounds, planning, Daemon};
 use crate::depthmap::DepthMap;
 use crate::render::RenderStats;
 use crate::toolpath::MachineEnvelope;
-
-/// How a job ended, when it did not end well.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Stop {
-    pub stage: Stage,
-    pub reason: String,
-    pub line: Option<u64>,
-}
-
-impl Stop {
-    fn failed(reason: impl Into<String>) -> Stop {
-        Stop {
-            stage: Stage::Failed,
-            reason: reason.into(),
-            line: None,
-        }
-    }
-}
 
 /// Runs queued jobs until `shutdown` turns true.
 pub async fn run_queue(d: Arc<Daemon>, mut shutdown: watch::Receiver<bool>) {
@@ -60,8 +45,6 @@ pub async fn run_queue(d: Arc<Daemon>, mut shutdown: watch::Receiver<bool>) {
         }
         match d.with_store(|s| Ok(s.next_runnable())).await {
             Ok(Some(id)) => {
-                // An abort asked for before this job started is not about it.
-                d.take_abort();
                 run_job(&d, id, &mut shutdown).await;
                 continue;
             }
@@ -75,28 +58,40 @@ pub async fn run_queue(d: Arc<Daemon>, mut shutdown: watch::Receiver<bool>) {
     }
 }
 
+/// Runs job `id` to its end inside the job's span: every line logged about the job carries
+/// its id (`job`) and, while it streams, the last line known executed (`line`).
 async fn run_job(d: &Arc<Daemon>, id: u64, shutdown: &mut watch::Receiver<bool>) {
-    let result = tokio::select! {
-        r = stages(d, id) => r,
-        _ = wait_true(shutdown) => {
-            // Hold first: the mill may be mid-cut. The link closes when the daemon drops it.
-            if d.link.status().borrow().may_move() {
-                let _ = d.link.command(MillCommand::Hold);
+    let span = tracing::info_span!("job", job = id, line = tracing::field::Empty);
+    let mut abort = d.aborts.arm(id);
+    async {
+        let result = tokio::select! {
+            r = stages(d, id, &mut abort) => r,
+            _ = wait_true(shutdown) => {
+                // Hold first: the mill may be mid-cut. The link closes when the daemon drops it.
+                if d.link.status().borrow().may_move() {
+                    let _ = d.link.command(MillCommand::Hold);
+                }
+                let was = d
+                    .with_store(move |s| s.get(id).map(|r| r.stage))
+                    .await
+                    .unwrap_or(Stage::Queued);
+                Err(StopReason::DaemonStopped { was })
             }
-            Err(Stop { stage: Stage::Interrupted, reason: "the daemon was stopped".into(), line: None })
+        };
+        let outcome = match result {
+            Ok(()) => d.advance(id, Stage::Done).await,
+            Err(reason) => {
+                tracing::warn!("job {id} {}: {reason}", reason.stage());
+                d.stop(id, reason).await
+            }
+        };
+        if let Err(e) = outcome {
+            crate::error_limited!("job outcome", "job {id}: could not record the outcome: {e}");
         }
-    };
-    let outcome = match result {
-        Ok(()) => d.set_stage(id, Stage::Done, None, None).await,
-        Err(stop) => {
-            tracing::warn!("job {id} {}: {}", stop.stage, stop.reason);
-            d.set_stage(id, stop.stage, Some(stop.reason), stop.line)
-                .await
-        }
-    };
-    if let Err(e) = outcome {
-        crate::error_limited!("job outcome", "job {id}: could not record the outcome: {e}");
     }
+    .instrument(span)
+    .await;
+    d.aborts.disarm(id);
 }
 
 async fn wait_true(rx: &mut watch::Receiver<bool>) {
@@ -108,40 +103,41 @@ async fn wait_true(rx: &mut watch::Receiver<bool>) {
     }
 }
 
-async fn stage(d: &Daemon, id: u64, stage: Stage) -> Result<JobRecord, Stop> {
-    if d.abort_pending() {
-        d.take_abort();
-        return Err(Stop {
-            stage: Stage::Aborted,
-            reason: "aborted by the operator".into(),
-            line: None,
-        });
-    }
-    d.set_stage(id, stage, None, None)
-        .await
-        .map_err(|e| Stop::failed(format!("journal: {e}")))
+fn refused<E: std::fmt::Display>(check: Check) -> impl FnOnce(E) -> StopReason {
+    move |e| StopReason::refused(check, e)
 }
 
-async fn blocking<T, F>(f: F) -> Result<T, Stop>
+fn journal_error(stage: Stage) -> impl FnOnce(super::DaemonError) -> StopReason {
+    move |e| StopReason::error(stage, format!("journal: {e}"))
+}
+
+/// Moves the job on to `stage`, unless the operator has aborted it.
+async fn stage(d: &Daemon, id: u64, stage: Stage, abort: &AbortSignal) -> Result<JobRecord, StopReason> {
+    if abort.is_set() {
+        return Err(StopReason::Aborted);
+    }
+    d.advance(id, stage).await.map_err(journal_error(stage))
+}
+
+/// Runs `f` on a blocking thread inside the current span; a panic there fails the job in
+/// `stage`, never the daemon.
+async fn blocking<T, F>(stage: Stage, f: F) -> Result<T, StopReason>
 where
-    F: FnOnce() -> Result<T, String> + Send + 'static,
+    F: FnOnce() -> Result<T, StopReason> + Send + 'static,
     T: Send + 'static,
 {
-    match tokio::task::spawn_blocking(f).await {
-        Ok(r) => r.map_err(Stop::failed),
-        Err(e) => Err(Stop::failed(format!("internal error: {e}"))),
+    let span = tracing::Span::current();
+    match tokio::task::spawn_blocking(move || span.in_scope(f)).await {
+        Ok(r) => r,
+        Err(e) => Err(StopReason::error(stage, format!("internal error: {e}"))),
     }
 }
 
-async fn stages(d: &Arc<Daemon>, id: u64) -> Result<(), Stop> {
-    let rec = d
-        .with_store(move |s| s.get(id).cloned())
+async fn stages(d: &Arc<Daemon>, id: u64, abort: &mut AbortSignal) -> Result<(), StopReason> {
+    let (rec, dir) = d
+        .with_store(move |s| Ok((s.get(id)?.clone(), s.job_dir(id))))
         .await
-        .map_err(|e| Stop::failed(e.to_string()))?;
-    let dir = d
-        .with_store(move |s| Ok(s.job_dir(id)))
-        .await
-        .map_err(|e| Stop::failed(e.to_string()))?;
+        .map_err(journal_error(Stage::Queued))?;
     let mut stock = None;
     if let JobSource::Render {
         volume,
@@ -152,7 +148,7 @@ async fn stages(d: &Arc<Daemon>, id: u64) -> Result<(), Stop> {
         toolpath,
     } = &rec.source
     {
-        stage(d, id, Stage::Rendering).await?;
+        stage(d, id, Stage::Rendering, abort).await?;
         // The copy made at submit; a job journalled before copies existed reads its volume
         // through the same containment check.
         let source = if *copied {
@@ -165,12 +161,17 @@ async fn stages(d: &Arc<Daemon>, id: u64) -> Result<(), Stop> {
             d.settings.storage.max_voxels,
         );
         let (map, stats) = render_stage(source, limits, render.clone(), dir.clone()).await?;
-        stage(d, id, Stage::Planning).await?;
+        stage(d, id, Stage::Planning, abort).await?;
         let tool = d
             .settings
             .tools
             .get(tool)
-            .ok_or_else(|| Stop::failed(format!("tool `{tool}` is no longer in the tool table")))?
+            .ok_or_else(|| {
+                StopReason::error(
+                    Stage::Planning,
+                    format!("tool `{tool}` is no longer in the tool table"),
+                )
+            })?
             .tool
             .clone();
         let input = planning::PlanInput {
@@ -182,23 +183,25 @@ async fn stages(d: &Arc<Daemon>, id: u64) -> Result<(), Stop> {
             machine: d.settings.machine.clone(),
             dir: dir.clone(),
         };
-        stock = Some(blocking(move || planning::plan_job(input).map_err(|e| e.to_string())).await?);
+        stock = Some(
+            blocking(Stage::Planning, move || {
+                planning::plan_job(input).map_err(|e| StopReason::error(Stage::Planning, e))
+            })
+            .await?,
+        );
     }
-    if let JobSource::Gcode { path } = &rec.source {
-        // A program from another job of this daemon (a resume) keeps that job's stock check.
-        let from_a_job = path.parent().and_then(Path::parent) == dir.parent();
-        if from_a_job {
-            stock = planning::planned_stock(path).map_err(|e| Stop::failed(e.to_string()))?;
-        }
+    if let JobSource::Resume { path, .. } = &rec.source {
+        // The program of an earlier job keeps that job's stock check.
+        stock = planning::planned_stock(path).map_err(|e| StopReason::refused(Check::Bounds, e))?;
     }
-    stage(d, id, Stage::Checking).await?;
+    stage(d, id, Stage::Checking, abort).await?;
     // The job stays `checking` until the mill can take it: the check needs the mill's setup.
-    wait_for_link(d).await?;
+    wait_for_link(d, abort).await?;
     let setup = mill_setup(d).await?;
     let journalled = setup.clone();
     d.with_store(move |s| s.mill_setup(id, journalled))
         .await
-        .map_err(|e| Stop::failed(format!("journal: {e}")))?;
+        .map_err(journal_error(Stage::Checking))?;
     let env = checked_envelope(&d.settings.machine, &setup)?;
     let nc = dir.join(JOB_NC);
     let from = rec.from_line;
@@ -218,19 +221,21 @@ async fn stages(d: &Arc<Daemon>, id: u64) -> Result<(), Stop> {
             .fold(f64::INFINITY, f64::min),
         dwell: RESUME_DWELL_S,
     };
-    let program = blocking(move || {
-        let text = std::fs::read_to_string(&nc).map_err(|e| format!("{}: {e}", nc.display()))?;
-        let mut all = code_lines(&text, JOB_NC).map_err(|e| e.to_string())?;
+    let program = blocking(Stage::Checking, move || {
+        let text = std::fs::read_to_string(&nc)
+            .map_err(|e| StopReason::refused(Check::Program, format!("{}: {e}", nc.display())))?;
+        let mut all = code_lines(&text, JOB_NC).map_err(refused(Check::Program))?;
         let options = isomill_protocol::BuildOptions::new(&setup.options);
-        check_options(&all.lines, JOB_NC, &options).map_err(|e| e.to_string())?;
-        let mut start = bounds::Start::from_setup(&setup)?;
+        check_options(&all.lines, JOB_NC, &options).map_err(refused(Check::Options))?;
+        let mut start =
+            bounds::Start::from_setup(&setup).map_err(refused(Check::MillSetup))?;
         if resuming {
             // Where the tool is now says nothing about where the program began: the lead-in
             // retracts and moves first.
             start.position = None;
         }
         let checked = bounds::check_from(&all.lines, JOB_NC, &env, stock.as_ref(), &start)
-            .map_err(|e| e.to_string())?;
+            .map_err(refused(Check::Bounds))?;
         let watch = Geometry::new(&checked, &setup, &env, from, resuming);
         // The top of the travel in the work coordinates in force at the resume point.
         let at = checked.steps.partition_point(|s| s.line <= from);
@@ -262,7 +267,7 @@ async fn stages(d: &Arc<Daemon>, id: u64) -> Result<(), Stop> {
             },
             ..lead
         };
-        let mut p = resumed(&all, &trace, from, &lead).map_err(|e| e.to_string())?;
+        let mut p = resumed(&all, &trace, from, &lead).map_err(refused(Check::Program))?;
         p.watch = Some(watch);
         Ok(p)
     })
@@ -270,13 +275,13 @@ async fn stages(d: &Arc<Daemon>, id: u64) -> Result<(), Stop> {
     let total = program.total;
     d.with_store(move |s| s.total(id, total))
         .await
-        .map_err(|e| Stop::failed(format!("journal: {e}")))?;
+        .map_err(journal_error(Stage::Checking))?;
     if resuming {
         position::check_before_stream(rec.resume_epoch, &d.link.position_trust())
-            .map_err(|e| Stop::failed(e.to_string()))?;
+            .map_err(|e| StopReason::refused(Check::Position, e))?;
     }
-    stage(d, id, Stage::Streaming).await?;
-    stream_stage(d, id, program).await
+    stage(d, id, Stage::Streaming, abort).await?;
+    stream_stage(d, id, program, abort).await
 }
 
 /// Spindle spin-up before a resumed job plunges, s.
@@ -290,17 +295,15 @@ pub fn envelope(m: &super::config::MachineSettings) -> MachineEnvelope {
 }
 
 /// The mill's offsets, options and settings for the job about to stream.
-async fn mill_setup(d: &Daemon) -> Result<MillSetup, Stop> {
-    let rx = d
-        .link
-        .read_setup()
-        .map_err(|e| Stop::failed(format!("reading the mill's offsets: {e}")))?;
+async fn mill_setup(d: &Daemon) -> Result<MillSetup, StopReason> {
+    let refused = |e: &dyn std::fmt::Display| {
+        StopReason::refused(Check::MillSetup, format!("reading the mill's offsets: {e}"))
+    };
+    let rx = d.link.read_setup().map_err(|e| refused(&e))?;
     match rx.await {
         Ok(Ok(s)) => Ok(s),
-        Ok(Err(e)) => Err(Stop::failed(format!("reading the mill's offsets: {e}"))),
-        Err(_) => Err(Stop::failed(
-            "reading the mill's offsets: the link went away",
-        )),
+        Ok(Err(e)) => Err(refused(&e)),
+        Err(_) => Err(refused(&"the link went away")),
     }
 }
 
@@ -309,13 +312,13 @@ async fn mill_setup(d: &Daemon) -> Result<MillSetup, Stop> {
 fn checked_envelope(
     m: &super::config::MachineSettings,
     setup: &MillSetup,
-) -> Result<MachineEnvelope, Stop> {
+) -> Result<MachineEnvelope, StopReason> {
     if m.require_soft_limits && setup.soft_limits != Some(true) {
         let seen = match setup.soft_limits {
             Some(false) => "off ($20=0)",
             _ => "not reported in $$",
         };
-        return Err(Stop::failed(format!(
+        return Err(StopReason::refused(Check::SoftLimits, format!(
             "the mill's soft limits are {seen}: jobs need them, since GRBL then refuses a \
              target beyond its travel before moving (the last guard against a line damaged \
              on the wire); turn them on (homing $22=1, then $20=1) or set \
@@ -339,11 +342,12 @@ async fn render_stage(
     limits: (Vec<PathBuf>, u64),
     spec: RenderSpec,
     dir: PathBuf,
-) -> Result<(DepthMap, RenderStats), Stop> {
-    blocking(move || {
+) -> Result<(DepthMap, RenderStats), StopReason> {
+    let failed = |e: &dyn std::fmt::Display| StopReason::error(Stage::Rendering, e);
+    blocking(Stage::Rendering, move || {
         let settings = spec
             .to_settings()
-            .map_err(|(f, m)| format!("render.{f}: {m}"))?;
+            .map_err(|(f, m)| failed(&format!("render.{f}: {m}")))?;
         let (mut allowed, max_voxels) = limits;
         if let Ok(own) = std::fs::canonicalize(&dir) {
             allowed.push(own);
@@ -354,10 +358,9 @@ async fn render_stage(
             max_voxels,
             access: &access,
         };
-        let vol = crate::volume::io::load_opts(&volume, &opts).map_err(|e| e.to_string())?;
-        let (map, stats) =
-            crate::render::render(&vol, &settings, None).map_err(|e| e.to_string())?;
-        write_outputs(&map, &dir)?;
+        let vol = crate::volume::io::load_opts(&volume, &opts).map_err(|e| failed(&e))?;
+        let (map, stats) = crate::render::render(&vol, &settings, None).map_err(|e| failed(&e))?;
+        write_outputs(&map, &dir).map_err(|e| failed(&e))?;
         tracing::info!(
             "rendered {} rays, {} hits in {:.2} s",
             stats.rays,
@@ -380,10 +383,15 @@ fn write_outputs(map: &DepthMap, dir: &Path) -> Result<(), String> {
 /// Streams, and when the stream stops short journals where the mill was (a resume compares
 /// the mill with it). The epoch is the one the stream started in: any loss of position
 /// during the job then shows as a different epoch.
-async fn stream_stage(d: &Arc<Daemon>, id: u64, program: super::link::Program) -> Result<(), Stop> {
+async fn stream_stage(
+    d: &Arc<Daemon>,
+    id: u64,
+    program: super::link::Program,
+    abort: &AbortSignal,
+) -> Result<(), StopReason> {
     let epoch = d.link.position_trust().epoch;
     let mut mpos = d.link.status().borrow().mpos;
-    let r = stream_events(d, id, program, &mut mpos).await;
+    let r = stream_events(d, id, program, abort, &mut mpos).await;
     if r.is_err() {
         let mpos = settled_position(d, mpos).await;
         let position = PositionRecord {
@@ -437,15 +445,16 @@ async fn stream_events(
     d: &Arc<Daemon>,
     id: u64,
     program: super::link::Program,
+    abort: &AbortSignal,
     mpos: &mut Option<[f64; 3]>,
-) -> Result<(), Stop> {
+) -> Result<(), StopReason> {
     let (tx, mut rx) = mpsc::channel(256);
     // GRBL answers nothing and moves nothing during a dwell, so the watchdog allows the
     // program's longest one on top.
     let watchdog = d.settings.timing.watchdog + longest_dwell(&program);
     d.link
         .start_stream(id, program, tx)
-        .map_err(|e| Stop::failed(e.to_string()))?;
+        .map_err(refused(Check::Link))?;
     d.clear_operator_hold();
     // Progress is a new acknowledgement or executed line, a change of state, or motion. Status
     // reports alone are not progress: a mill that sits in a hold nobody asked for (its own
@@ -456,13 +465,21 @@ async fn stream_events(
     loop {
         let ev = match tokio::time::timeout(watchdog, rx.recv()).await {
             Ok(Some(ev)) => ev,
-            Ok(None) => return Err(Stop::failed("the mill link closed during the job")),
+            Ok(None) => {
+                return Err(StopReason::LinkLost {
+                    line: None,
+                    detail: "the mill link closed during the job".into(),
+                })
+            }
             Err(_) => {
                 let _ = d.link.command(MillCommand::Hold);
-                return Err(Stop::failed(format!(
-                    "watchdog: no report from the mill for {} ms; feed hold sent",
-                    watchdog.as_millis()
-                )));
+                return Err(StopReason::Watchdog {
+                    ms: millis(watchdog),
+                    detail: format!(
+                        "no report from the mill for {} ms; feed hold sent",
+                        watchdog.as_millis()
+                    ),
+                });
             }
         };
         if let StreamEvent::Progress { acked, executed } = ev {
@@ -481,48 +498,39 @@ async fn stream_events(
                 since = tokio::time::Instant::now();
             } else if since.elapsed() >= watchdog {
                 let _ = d.link.command(MillCommand::Hold);
-                return Err(Stop {
-                    stage: Stage::Failed,
-                    reason: format!(
-                        "watchdog: no progress for {} ms (mill {}, line {} acknowledged, {} \
-                         executed); feed hold sent",
+                return Err(StopReason::Watchdog {
+                    ms: millis(watchdog),
+                    detail: format!(
+                        "no progress for {} ms (mill {}, line {} acknowledged, {} executed); \
+                         feed hold sent",
                         watchdog.as_millis(),
                         st.state,
                         acked,
                         executed
                     ),
-                    line: None,
                 });
             }
         }
         match ev {
             StreamEvent::Progress { acked, executed } => {
+                tracing::Span::current().record("line", executed);
                 let rec = d
                     .with_store(move |s| s.progress(id, acked, executed))
                     .await
-                    .map_err(|e| Stop::failed(format!("journal: {e}")))?;
+                    .map_err(journal_error(Stage::Streaming))?;
                 d.publish_job(&rec);
             }
             StreamEvent::Done => return Ok(()),
             StreamEvent::LinkLost { line, reason } => {
-                return Err(Stop {
-                    stage: Stage::Interrupted,
-                    reason,
+                return Err(StopReason::LinkLost {
                     line,
+                    detail: reason,
                 });
             }
-            StreamEvent::Failed { line, reason } => {
-                let stage = if d.take_abort() {
-                    Stage::Aborted
-                } else {
-                    Stage::Failed
-                };
-                return Err(Stop {
-                    stage,
-                    reason,
-                    line,
-                });
-            }
+            // The link ends an aborted stream as it ends a failed one; the job's switch says
+            // which it was.
+            StreamEvent::Failed { .. } if abort.is_set() => return Err(StopReason::Aborted),
+            StreamEvent::Failed { reason } => return Err(reason),
         }
     }
 }
@@ -533,11 +541,12 @@ fn link_up(st: &MillStatus) -> bool {
     st.connected && st.state != "Disconnected"
 }
 
-/// How often a wait for the link looks for an operator's abort.
-const ABORT_POLL: Duration = Duration::from_millis(100);
+fn millis(d: Duration) -> u64 {
+    u64::try_from(d.as_millis()).unwrap_or(u64::MAX)
+}
 
 /// Waits for the mill link to come up, at most `timing.link_wait`; an abort ends the wait.
-async fn wait_for_link(d: &Daemon) -> Result<(), Stop> {
+async fn wait_for_link(d: &Daemon, abort: &mut AbortSignal) -> Result<(), StopReason> {
     let limit = d.settings.timing.link_wait;
     let deadline = tokio::time::Instant::now() + limit;
     let mut rx = d.link.status();
@@ -550,21 +559,17 @@ async fn wait_for_link(d: &Daemon) -> Result<(), Stop> {
             }
             return Ok(());
         }
-        if d.take_abort() {
-            return Err(Stop {
-                stage: Stage::Aborted,
-                reason: "aborted by the operator".into(),
-                line: None,
-            });
-        }
         let why = st.last_problem.unwrap_or_else(|| st.state.clone());
         let now = tokio::time::Instant::now();
         if now >= deadline {
-            return Err(Stop::failed(format!(
-                "no mill connected ({why}): the link did not come up within {} ms \
-                 (timing.link_wait_ms)",
-                limit.as_millis()
-            )));
+            return Err(StopReason::refused(
+                Check::Link,
+                format!(
+                    "no mill connected ({why}): the link did not come up within {} ms \
+                     (timing.link_wait_ms)",
+                    limit.as_millis()
+                ),
+            ));
         }
         if !told {
             tracing::info!(
@@ -573,11 +578,16 @@ async fn wait_for_link(d: &Daemon) -> Result<(), Stop> {
             );
             told = true;
         }
-        let tick = (now + ABORT_POLL).min(deadline);
-        if let Ok(Err(_)) = tokio::time::timeout_at(tick, rx.changed()).await {
-            return Err(Stop::failed(format!(
-                "no mill connected ({why}): the link has ended"
-            )));
+        tokio::select! {
+            changed = tokio::time::timeout_at(deadline, rx.changed()) => {
+                if let Ok(Err(_)) = changed {
+                    return Err(StopReason::refused(
+                        Check::Link,
+                        format!("no mill connected ({why}): the link has ended"),
+                    ));
+                }
+            }
+            () = abort.fired() => return Err(StopReason::Aborted),
         }
     }
 }
@@ -598,3 +608,7 @@ fn longest_dwell(program: &super::link::Program) -> Duration {
 
 /// How long the shutdown waits for the runner to record an interruption.
 pub const SHUTDOWN_GRACE: Duration = Duration::from_secs(5);
+
+#[cfg(test)]
+#[path = "runner_tests.rs"]
+mod tests;

@@ -12,15 +12,16 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
 
-use serde_json::{json, Value};
+use serde::Serialize;
 use tokio::io::{AsyncRead, AsyncWrite, AsyncWriteExt, BufReader};
 use tokio::net::{TcpListener, UnixListener};
-use tokio::sync::{broadcast, watch, OwnedSemaphorePermit, Semaphore};
+use tokio::sync::{broadcast, mpsc, watch, Semaphore};
 use tokio::time::Instant;
+use tracing::Instrument as _;
 
 use super::api::{
-    self, constant_time_eq, parse_request, read_line_limited, Event, Request, RequestError,
-    MAX_REQUEST,
+    constant_time_eq, parse_request, read_line_limited, Answer, Event, Reply, Request,
+    RequestError, Subscribed, MAX_REQUEST,
 };
 use super::{Daemon, DaemonError};
 
@@ -202,7 +203,15 @@ impl Listeners {
     }
 }
 
-/// Serves until `shutdown` turns true; removes the socket file.
+/// How long a shutdown waits for connections still answering a request.
+const CONNECTIONS_GRACE: Duration = Duration::from_secs(5);
+
+/// Serves until `shutdown` turns true, then waits for the connections to end (each holds a
+/// clone of a channel's sender, so the receiver sees the channel close once the last one
+/// has gone); removes the socket file.
+///
+/// Each connection runs in a span `api` with its `peer`: the TCP address, or `unix` with a
+/// number `conn` counted from the start.
 pub async fn serve(
     d: Arc<Daemon>,
     listeners: Listeners,
@@ -211,12 +220,23 @@ pub async fn serve(
     let Listeners { unix, socket, tcp } = listeners;
     tracing::info!("listening on {}", socket.display());
     let (mut unix_backoff, mut tcp_backoff) = (Backoff::default(), Backoff::default());
+    let (alive, mut all_ended) = mpsc::channel::<()>(1);
+    let mut unix_count = 0u64;
     let result = loop {
         tokio::select! {
             r = async { unix_backoff.wait().await; unix.accept().await } => match r {
                 Ok((s, _)) => {
                     unix_backoff.succeeded();
-                    tokio::spawn(connection(d.clone(), s, None, shutdown.clone()));
+                    unix_count += 1;
+                    let span = tracing::info_span!("api", peer = "unix", conn = unix_count);
+                    let (d, shutdown, alive) = (d.clone(), shutdown.clone(), alive.clone());
+                    tokio::spawn(
+                        async move {
+                            connection(d, s, None, shutdown).await;
+                            drop(alive);
+                        }
+                        .instrument(span),
+                    );
                 }
                 Err(e) => {
                     unix_backoff.failed();
@@ -234,13 +254,16 @@ pub async fn serve(
                     match policy.slots.clone().try_acquire_owned() {
                         Ok(permit) => {
                             crate::info_limited!("tcp connection", "tcp connection from {peer}");
-                            tokio::spawn(tcp_connection(
-                                d.clone(),
-                                s,
-                                policy.auth.clone(),
-                                permit,
-                                shutdown.clone(),
-                            ));
+                            let span = tracing::info_span!("api", peer = %peer);
+                            let (d, auth) = (d.clone(), policy.auth.clone());
+                            let (shutdown, alive) = (shutdown.clone(), alive.clone());
+                            tokio::spawn(
+                                async move {
+                                    connection(d, s, Some(auth), shutdown).await;
+                                    drop((permit, alive));
+                                }
+                                .instrument(span),
+                            );
                         }
                         Err(_) => {
                             crate::warn_limited!(
@@ -264,30 +287,29 @@ pub async fn serve(
         }
     };
     remove_socket(&socket);
+    drop(alive);
+    if tokio::time::timeout(CONNECTIONS_GRACE, all_ended.recv())
+        .await
+        .is_err()
+    {
+        tracing::warn!(
+            "connections still answering after {} ms; left to end with the runtime",
+            CONNECTIONS_GRACE.as_millis()
+        );
+    }
     result
 }
 
 /// Tells a client over the cap why and closes, without waiting on it: a client that does
 /// not read loses the message, not a task.
 fn refuse(s: tokio::net::TcpStream, max: usize) {
-    let line = format!(
-        "{}\n",
-        api::error(format!(
-            "too many connections ({max} TCP clients already): try again later"
-        ))
-    );
-    let _ = s.try_write(line.as_bytes());
-}
-
-async fn tcp_connection(
-    d: Arc<Daemon>,
-    s: tokio::net::TcpStream,
-    auth: Auth,
-    permit: OwnedSemaphorePermit,
-    shutdown: watch::Receiver<bool>,
-) {
-    connection(d, s, Some(auth), shutdown).await;
-    drop(permit);
+    let reply = Reply::error(format!(
+        "too many connections ({max} TCP clients already): try again later"
+    ));
+    if let Ok(mut line) = serde_json::to_string(&reply) {
+        line.push('\n');
+        let _ = s.try_write(line.as_bytes());
+    }
 }
 
 fn remove_socket(path: &Path) {
@@ -296,8 +318,8 @@ fn remove_socket(path: &Path) {
     }
 }
 
-async fn send<W: AsyncWrite + Unpin>(w: &mut W, v: &Value) -> std::io::Result<()> {
-    let mut line = v.to_string();
+async fn send<W: AsyncWrite + Unpin, T: Serialize>(w: &mut W, v: &T) -> std::io::Result<()> {
+    let mut line = serde_json::to_string(v).map_err(std::io::Error::other)?;
     line.push('\n');
     w.write_all(line.as_bytes()).await?;
     w.flush().await
@@ -332,7 +354,7 @@ pub async fn connection<S>(
             _ = late => {
                 let ms = deadline.map(|(_, d)| d.as_millis()).unwrap_or_default();
                 let msg = format!("unauthorized: no valid token within {ms} ms");
-                let _ = tokio::time::timeout(Duration::from_secs(1), send(&mut w, &api::error(msg))).await;
+                let _ = tokio::time::timeout(Duration::from_secs(1), send(&mut w, &Reply::error(msg))).await;
                 return;
             }
             _ = shutdown.changed() => return,
@@ -342,7 +364,7 @@ pub async fn connection<S>(
             Ok(Ok(None)) | Err(_) => return,
             Ok(Err(e)) => {
                 // The rest of an oversize line cannot be framed: answer and close.
-                let _ = send(&mut w, &api::error(e)).await;
+                let _ = send(&mut w, &Reply::error(e)).await;
                 return;
             }
         };
@@ -360,16 +382,17 @@ pub async fn connection<S>(
                 _ => false,
             };
             if !good {
-                let _ = send(&mut w, &api::error(RequestError::Unauthorized)).await;
+                let _ = send(&mut w, &Reply::error(RequestError::Unauthorized)).await;
                 return;
             }
             authed = true;
         }
         let reply = match parsed {
-            Err(e) => api::error(e),
+            Err(e) => Reply::error(e),
             Ok((_, Request::Subscribe)) => {
                 let rx = d.subscribe();
-                let _ = send(&mut w, &api::ok(json!({ "subscribed": true }))).await;
+                let ok = Reply::Ok(Answer::Subscribed(Subscribed { subscribed: true }));
+                let _ = send(&mut w, &ok).await;
                 subscription(&d, rx, &mut r, &mut w, &mut shutdown).await;
                 return;
             }
@@ -398,7 +421,7 @@ async fn subscription<R, W>(
             Some(job) => Event::Job { job },
             None => Event::Mill { mill: st.mill },
         };
-        if send(w, &json!(first)).await.is_err() {
+        if send(w, &first).await.is_err() {
             return;
         }
     }
@@ -417,7 +440,7 @@ async fn subscription<R, W>(
             Err(broadcast::error::RecvError::Lagged(n)) => Event::Lagged { missed: n },
             Err(broadcast::error::RecvError::Closed) => return,
         };
-        if send(w, &json!(ev)).await.is_err() {
+        if send(w, &ev).await.is_err() {
             return;
         }
     }

@@ -29,6 +29,7 @@ use thiserror::Error;
 use super::job::{JobSource, Stage};
 use super::journal::{Entry, JobRecord, Journal, JournalError};
 use super::position::PositionRecord;
+use super::stop::StopReason;
 use crate::fsutil::write_atomic;
 
 pub const JOB_TOML: &str = "JOB.toml";
@@ -187,11 +188,13 @@ impl Store {
             Some(format!("job {}: journal unreadable: {}", u.id, u.reason))
         } else {
             unseen_failure.map(|r| {
+                let why = r
+                    .reason
+                    .as_ref()
+                    .map_or_else(|| "no reason recorded".to_string(), ToString::to_string);
                 format!(
-                    "job {} {}: {} (not yet seen by an operator)",
-                    r.id,
-                    r.stage,
-                    r.reason.as_deref().unwrap_or("no reason recorded")
+                    "job {} {}: {why} (not yet seen by an operator)",
+                    r.id, r.stage,
                 )
             })
         };
@@ -214,11 +217,7 @@ impl Store {
         for id in running {
             let j = store.journal(id)?;
             let was = j.record().stage;
-            j.stage(
-                Stage::Interrupted,
-                Some(format!("the daemon stopped while the job was {was}")),
-                None,
-            )?;
+            j.stage(Stage::Interrupted, Some(StopReason::DaemonStopped { was }))?;
             rec.interrupted.push(id);
         }
         Ok((store, rec))
@@ -320,18 +319,11 @@ impl Store {
                     std::fs::rename(&from, &to).map_err(io_err(&to))?;
                 }
             }
-            let source = match source {
-                JobSource::Gcode { path } if tmp.join(JOB_NC).is_file() => {
-                    JobSource::Gcode { path }
-                }
-                JobSource::Gcode { path } => {
-                    let dst = tmp.join(JOB_NC);
-                    let bytes = std::fs::read(&path).map_err(io_err(&path))?;
-                    write_atomic(&dst, |w| w.write_all(&bytes)).map_err(io_err(&dst))?;
-                    JobSource::Gcode { path }
-                }
-                other => other,
-            };
+            let dst = tmp.join(JOB_NC);
+            if let Some(path) = source.program().filter(|_| !dst.is_file()) {
+                let bytes = std::fs::read(path).map_err(io_err(path))?;
+                write_atomic(&dst, |w| w.write_all(&bytes)).map_err(io_err(&dst))?;
+            }
             Journal::create(&tmp, JobRecord::new(id, name, source, from_line))?;
             Ok::<(), StoreError>(())
         })();
@@ -354,24 +346,35 @@ impl Store {
         self.jobs.get_mut(&id).ok_or(StoreError::NoJob(id))
     }
 
-    /// Moves a job on. A failure, an interruption or an abort of a started job stops the
-    /// queue: the operator has to look before anything else moves.
-    pub fn stage(
+    /// Moves a job on to `stage` (`done` included), without a reason.
+    pub fn stage(&mut self, id: u64, stage: Stage) -> Result<JobRecord, StoreError> {
+        self.move_to(id, stage, None)
+    }
+
+    /// Ends a job short, in the stage its reason fixes.
+    pub fn stop(&mut self, id: u64, reason: StopReason) -> Result<JobRecord, StoreError> {
+        self.move_to(id, reason.stage(), Some(reason))
+    }
+
+    /// A failure, an interruption or an abort of a started job stops the queue: the operator
+    /// has to look before anything else moves.
+    fn move_to(
         &mut self,
         id: u64,
         stage: Stage,
-        reason: Option<String>,
-        line: Option<u64>,
+        reason: Option<StopReason>,
     ) -> Result<JobRecord, StoreError> {
         let now = self.journal(id)?.record().stage;
         let stops = matches!(stage, Stage::Failed | Stage::Interrupted)
             || (stage == Stage::Aborted && now.is_active());
         // A terminal job refuses the change below; it must not stop the queue either.
         if stops && !now.is_terminal() {
-            let why = reason.as_deref().unwrap_or("no reason given");
+            let why = reason
+                .as_ref()
+                .map_or_else(|| "no reason given".to_string(), ToString::to_string);
             self.set_stopped(Some(format!("job {id} {stage}: {why}")))?;
         }
-        Ok(self.journal(id)?.stage(stage, reason, line)?.clone())
+        Ok(self.journal(id)?.stage(stage, reason)?.clone())
     }
 
     /// Marks every failure and every damaged journal as seen by the operator, before the
@@ -426,12 +429,7 @@ impl Store {
             .map(|r| r.id)
             .collect();
         for &id in &queued {
-            self.stage(
-                id,
-                Stage::Aborted,
-                Some("cleared by the operator".into()),
-                None,
-            )?;
+            self.stop(id, StopReason::Cleared)?;
         }
         self.acknowledge_all()?;
         self.set_stopped(None)?;
@@ -471,7 +469,7 @@ impl Store {
             "{} (resumed from job {id} after line {from_line})",
             old.name
         );
-        self.submit(name, JobSource::Gcode { path: program }, None, from_line)
+        self.submit(name, JobSource::Resume { job: id, path: program }, None, from_line)
     }
 
     /// Queues the resume of job `id` (see [`Store::resume_job`]) and records that the mill's

@@ -14,6 +14,7 @@ use isomill::daemon::journal::JobRecord;
 use isomill::daemon::link::{
     LinkError, MillCommand, MillLink, MillStatus, NoMill, Program, StreamEvent,
 };
+use isomill::daemon::stop::{Check, StopReason};
 use isomill::daemon::store::Store;
 use tokio::sync::{mpsc, watch};
 
@@ -76,8 +77,7 @@ impl MillLink for FakeMill {
         if cmd == MillCommand::Abort {
             if let Some(ev) = self.current.lock().unwrap().take() {
                 let _ = ev.try_send(StreamEvent::Failed {
-                    line: None,
-                    reason: "aborted by the operator".into(),
+                    reason: StopReason::Aborted,
                 });
             }
         }
@@ -101,8 +101,10 @@ impl MillLink for FakeMill {
                     Script::ErrorAt(l) if l == *n => {
                         let _ = events
                             .send(StreamEvent::Failed {
-                                line: Some(l),
-                                reason: "error:22 (undefined feed rate)".into(),
+                                reason: StopReason::MillError {
+                                    line: l,
+                                    error: "error:22 (undefined feed rate)".into(),
+                                },
                             })
                             .await;
                         return;
@@ -231,7 +233,11 @@ fn round_trip_without_a_mill() {
     let (stages, end) = follow(&mut sub, job.id);
     assert_eq!(stages.last(), Some(&Stage::Failed), "{stages:?}");
     assert!(stages.contains(&Stage::Checking));
-    assert!(end.reason.unwrap().contains("no mill connected"));
+    let reason = end.reason.unwrap();
+    assert!(
+        matches!(&reason, StopReason::Refused { check: Check::Link, message } if message.contains("no mill connected")),
+        "{reason:?}"
+    );
     let st = c.request(&Request::Status).unwrap();
     assert!(st["status"]["queue_stopped"]
         .as_str()
@@ -309,6 +315,11 @@ fn mill_error_fails_the_job_and_stops_the_queue() {
     let (_, end) = follow(&mut sub, a.id);
     assert_eq!(end.stage, Stage::Failed);
     assert_eq!(end.error_line, Some(3));
+    assert!(
+        matches!(&end.reason, Some(StopReason::MillError { line: 3, error }) if error.starts_with("error:22")),
+        "{:?}",
+        end.reason
+    );
     assert_eq!((end.acked_line, end.executed_line), (2, 1));
     // b waits for the operator.
     let jobs: Vec<JobRecord> =
@@ -471,7 +482,7 @@ fn operator_abort_ends_the_job_as_aborted() {
     assert_eq!(reply["aborting"], job.id);
     let (_, end) = follow(&mut sub, job.id);
     assert_eq!(end.stage, Stage::Aborted);
-    assert_eq!(end.reason.as_deref(), Some("aborted by the operator"));
+    assert_eq!(end.reason, Some(StopReason::Aborted));
     assert!(commands.lock().unwrap().contains(&MillCommand::Abort));
     // The next job waits: an aborted job stops the queue like a failed one.
     let st = c.request(&Request::Status).unwrap();

@@ -220,8 +220,7 @@ impl MillLink for GatedMill {
         if cmd == MillCommand::Abort {
             if let Some(ev) = self.current.lock().unwrap().take() {
                 let _ = ev.try_send(StreamEvent::Failed {
-                    line: None,
-                    reason: "aborted by the operator".into(),
+                    reason: isomill::daemon::stop::StopReason::Aborted,
                 });
             }
         }
@@ -356,7 +355,7 @@ fn a_resumed_render_job_is_checked_against_its_stock() {
     };
     let refused = resume(&mut c, &mut sub);
     assert_eq!(refused.stage, Stage::Failed);
-    let reason = refused.reason.unwrap();
+    let reason = refused.reason.unwrap().to_string();
     assert!(reason.contains("stock"), "{reason}");
     assert_eq!(
         refused.acked_line, refused.from_line,

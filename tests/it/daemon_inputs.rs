@@ -350,7 +350,7 @@ fn swapping_a_queued_jobs_volume_for_a_link_out_changes_nothing() {
     // It rendered and planned from its own copy; only the missing mill stopped it.
     assert!(stages.contains(&Stage::Planning), "{stages:?} {end:?}");
     assert!(stages.contains(&Stage::Checking), "{stages:?} {end:?}");
-    let reason = end.reason.unwrap_or_default();
+    let reason = end.reason.map(|r| r.to_string()).unwrap_or_default();
     assert!(!reason.contains("other.nrrd"), "{reason}");
     assert!(reason.contains("no mill connected"), "{reason}");
     r.stop();

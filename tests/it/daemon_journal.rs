@@ -4,6 +4,7 @@ use std::path::{Path, PathBuf};
 
 use isomill::daemon::job::{JobSource, Stage};
 use isomill::daemon::journal::{Journal, JournalError, JOURNAL_FILE};
+use isomill::daemon::stop::StopReason;
 use isomill::daemon::store::{Store, StoreError, JOB_NC};
 
 pub(super) fn gcode(dir: &Path, lines: usize) -> PathBuf {
@@ -26,9 +27,9 @@ pub(super) fn submit(store: &mut Store, path: &Path) -> u64 {
 }
 
 pub(super) fn stream_to(store: &mut Store, id: u64, acked: u64, executed: u64) {
-    store.stage(id, Stage::Checking, None, None).unwrap();
+    store.stage(id, Stage::Checking).unwrap();
     store.total(id, 100).unwrap();
-    store.stage(id, Stage::Streaming, None, None).unwrap();
+    store.stage(id, Stage::Streaming).unwrap();
     store.progress(id, acked, executed).unwrap();
 }
 
@@ -52,16 +53,22 @@ fn jobs_run_in_order_and_a_failure_stops_the_queue() {
         3
     );
     assert_eq!(store.next_runnable(), Some(a));
-    store.stage(a, Stage::Checking, None, None).unwrap();
+    store.stage(a, Stage::Checking).unwrap();
     assert_eq!(store.next_runnable(), None, "one job at a time");
     // G-code jobs are never streamed unchecked, and never rendered.
     assert!(matches!(
-        store.stage(b, Stage::Streaming, None, None),
+        store.stage(b, Stage::Streaming),
         Err(StoreError::Journal(JournalError::Transition { .. }))
     ));
-    assert!(store.stage(b, Stage::Rendering, None, None).is_err());
+    assert!(store.stage(b, Stage::Rendering).is_err());
     store
-        .stage(a, Stage::Failed, Some("error:22 at line 2".into()), Some(2))
+        .stop(
+            a,
+            StopReason::MillError {
+                line: 2,
+                error: "error:22".into(),
+            },
+        )
         .unwrap();
     assert!(store.stopped().unwrap().contains("error:22"));
     assert_eq!(store.next_runnable(), None, "stopped after a failure");
@@ -98,7 +105,12 @@ fn restart_marks_running_job_interrupted_and_keeps_progress() {
     let job = store.get(a).unwrap();
     assert_eq!(job.stage, Stage::Interrupted);
     assert_eq!((job.acked_line, job.executed_line), (40, 31));
-    assert!(job.reason.as_deref().unwrap().contains("streaming"));
+    assert_eq!(
+        job.reason,
+        Some(StopReason::DaemonStopped {
+            was: Stage::Streaming
+        })
+    );
     assert_eq!(store.get(b).unwrap().stage, Stage::Queued);
     assert!(store.stopped().is_some(), "motion never resumes by itself");
     assert_eq!(store.next_runnable(), None);
@@ -110,6 +122,18 @@ fn restart_marks_running_job_interrupted_and_keeps_progress() {
     let r = store.resume_job(a, Some(31)).unwrap();
     assert_eq!(r.from_line, 31);
     assert_eq!(r.acked_line, 31);
+    // The resumed job says whose program it streams; it streams its own copy of it.
+    assert_eq!(
+        r.source,
+        JobSource::Resume {
+            job: a,
+            path: store.job_dir(a).join(JOB_NC)
+        }
+    );
+    assert_eq!(
+        std::fs::read(store.job_dir(r.id).join(JOB_NC)).unwrap(),
+        std::fs::read(store.job_dir(a).join(JOB_NC)).unwrap()
+    );
     assert!(
         store.resume_job(b, Some(0)).is_err(),
         "a queued job is not resumable"

@@ -109,7 +109,7 @@ fn a_link_that_never_comes_fails_the_job_with_the_reason() {
     let (stages, end) = follow(&mut sub, id);
     assert_eq!(end.stage, Stage::Failed, "{stages:?}");
     assert!(!stages.contains(&Stage::Streaming), "{stages:?}");
-    let reason = end.reason.unwrap();
+    let reason = end.reason.unwrap().to_string();
     assert!(reason.contains("did not come up within 300 ms"), "{reason}");
     assert!(reason.contains("mill"), "{reason}");
     let st = c.request(&Request::Status).unwrap();

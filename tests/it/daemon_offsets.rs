@@ -98,7 +98,7 @@ fn program() -> String {
 fn refused_before_motion(sim: &SimHandle, before: (u64, [f64; 3]), end: &JobRecord, want: &[&str]) {
     assert_eq!(end.stage, Stage::Failed, "{:?}", end.reason);
     assert_eq!(end.acked_line, 0, "no line was acknowledged");
-    let reason = end.reason.clone().unwrap();
+    let reason = end.reason.clone().unwrap().to_string();
     for w in want {
         assert!(reason.contains(w), "{w:?} not in {reason}");
     }
@@ -336,7 +336,7 @@ fn mist_runs_on_a_mill_whose_build_reports_m() {
             assert!(sent.iter().any(|l| l == "M7"), "{sent:?}");
         } else {
             assert_eq!(end.stage, Stage::Failed, "{options}");
-            assert!(end.reason.unwrap().contains("M7"));
+            assert!(end.reason.unwrap().to_string().contains("M7"));
             assert!(
                 !sent
                     .iter()
@@ -356,7 +356,7 @@ fn a_reported_position_outside_the_travel_holds_and_fails_the_job() {
     let d = daemon(dir.path(), Path::new(&grbl.path), "");
     let end = run(&d, dir.path(), &program());
     assert_eq!(end.stage, Stage::Failed, "{:?}", end.reason);
-    let reason = end.reason.unwrap();
+    let reason = end.reason.unwrap().to_string();
     assert!(
         reason.contains("25.500,0.000,10.500") && reason.contains("outside the machine travel"),
         "{reason}"

@@ -6,6 +6,7 @@ use std::process::Command;
 
 use isomill::daemon::job::Stage;
 use isomill::daemon::journal::{Journal, JOURNAL_FILE};
+use isomill::daemon::stop::StopReason;
 use isomill::daemon::store::Store;
 
 use super::daemon_journal::{gcode, stream_to, submit};
@@ -30,8 +31,17 @@ fn a_crash_right_after_the_failure_record_keeps_the_queue_stopped() {
         // kill -9 in the window: the job's journal has its failure, nothing else was written.
         std::mem::forget(store);
         let (mut j, _) = Journal::open(&jdir).unwrap();
-        j.stage(stage, Some("error:22 at line 7".into()), Some(7))
-            .unwrap();
+        let reason = match stage {
+            Stage::Failed => StopReason::MillError {
+                line: 7,
+                error: "error:22".into(),
+            },
+            _ => StopReason::LinkLost {
+                line: Some(7),
+                detail: "the port closed".into(),
+            },
+        };
+        j.stage(stage, Some(reason)).unwrap();
         drop(j);
 
         let (store, _) = Store::open(&data).unwrap();
@@ -60,7 +70,13 @@ fn a_failure_stops_the_queue_even_when_queue_json_is_lost() {
     let data = dir.path().join("data");
     let (mut store, a, _) = streaming_and_queued(&data, &nc);
     store
-        .stage(a, Stage::Failed, Some("watchdog".into()), None)
+        .stop(
+            a,
+            StopReason::Watchdog {
+                ms: 10,
+                detail: "no report".into(),
+            },
+        )
         .unwrap();
     drop(store);
     std::fs::remove_file(data.join("queue.json")).unwrap();
@@ -76,7 +92,13 @@ fn clearing_the_queue_counts_as_the_operator_looking() {
     let data = dir.path().join("data");
     let (mut store, a, _) = streaming_and_queued(&data, &nc);
     store
-        .stage(a, Stage::Failed, Some("watchdog".into()), None)
+        .stop(
+            a,
+            StopReason::Watchdog {
+                ms: 10,
+                detail: "no report".into(),
+            },
+        )
         .unwrap();
     store.clear().unwrap();
     let c = submit(&mut store, &nc);
@@ -182,11 +204,11 @@ fn many_jobs_child() {
     let mut ids = Vec::new();
     for _ in 0..1100 {
         let id = submit(&mut store, &nc);
-        store.stage(id, Stage::Checking, None, None).unwrap();
+        store.stage(id, Stage::Checking).unwrap();
         store.total(id, 3).unwrap();
-        store.stage(id, Stage::Streaming, None, None).unwrap();
+        store.stage(id, Stage::Streaming).unwrap();
         store.progress(id, 3, 3).unwrap();
-        store.stage(id, Stage::Done, None, None).unwrap();
+        store.stage(id, Stage::Done).unwrap();
         ids.push(id);
     }
     let queued = submit(&mut store, &nc);
@@ -196,7 +218,7 @@ fn many_jobs_child() {
     assert_eq!(store.jobs().count(), 1101);
     assert!(store.stopped().is_none(), "{:?}", store.stopped());
     assert_eq!(store.next_runnable(), Some(queued));
-    store.stage(queued, Stage::Checking, None, None).unwrap();
+    store.stage(queued, Stage::Checking).unwrap();
     let fds = open_fds();
     eprintln!("{fds} files open with 1101 jobs in the store");
     assert!(fds < 16, "{fds} files open with 1101 jobs in the store");
@@ -230,7 +252,13 @@ fn a_stop_holds_even_when_it_cannot_be_written() {
     std::fs::remove_file(data.join("queue.json")).unwrap();
     std::fs::create_dir(data.join("queue.json")).unwrap();
     assert!(store
-        .stage(a, Stage::Failed, Some("watchdog".into()), None)
+        .stop(
+            a,
+            StopReason::Watchdog {
+                ms: 10,
+                detail: "no report".into(),
+            },
+        )
         .is_err());
     assert!(store.stopped().is_some());
     assert_eq!(

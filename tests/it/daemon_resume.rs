@@ -6,6 +6,7 @@ use std::path::Path;
 use isomill::daemon::api::{Axis, Request};
 use isomill::daemon::client::{Client, ClientError};
 use isomill::daemon::job::Stage;
+use isomill::daemon::stop::StopReason;
 use serde_json::Value;
 
 use super::daemon_sim::{
@@ -70,7 +71,7 @@ fn a_mill_that_restarted_mid_job_is_homed_and_confirmed_before_the_resume() {
     let end = d.run(&program());
     assert_eq!(end.stage, Stage::Failed, "{:?}", end.reason);
     assert!(
-        end.reason.as_deref().unwrap().contains("reset"),
+        matches!(&end.reason, Some(StopReason::MillFault { detail, .. }) if detail.contains("reset")),
         "{:?}",
         end.reason
     );

@@ -307,7 +307,7 @@ fn grbl_error_fails_the_job_at_its_line() {
     let end = run_job(dir.path(), &grbl, 60);
     assert_eq!(end.stage, Stage::Failed);
     assert_eq!(end.error_line, Some(7));
-    let reason = end.reason.unwrap();
+    let reason = end.reason.unwrap().to_string();
     assert!(reason.contains("error:22"), "{reason}");
     // Lines sent after the bad one were still accepted (GRBL goes on with its buffer) until
     // the hold and reset; character counting keeps at most 128 bytes in flight, so only a few.

@@ -169,7 +169,7 @@ fn mill_error_fails_at_its_line_and_sends_nothing_after() {
     let end = d.run(&program());
     assert_eq!(end.stage, Stage::Failed);
     assert_eq!(end.error_line, Some(k), "{:?}", end.reason);
-    assert!(end.reason.as_deref().unwrap().contains("error:20"));
+    assert!(end.reason.as_ref().unwrap().to_string().contains("error:20"));
     // After the refused line, at most what was already in flight in the 128-byte RX buffer
     // (program lines are at least 20 bytes) reached the mill.
     let got = sim.lines_received() - setup;
@@ -188,7 +188,7 @@ fn alarm_fails_the_job_and_stops_the_queue() {
     let end = d.run(&program());
     assert_eq!(end.stage, Stage::Failed);
     assert!(
-        end.reason.as_deref().unwrap().contains("ALARM:1"),
+        end.reason.as_ref().unwrap().to_string().contains("ALARM:1"),
         "{:?}",
         end.reason
     );
@@ -212,7 +212,7 @@ fn a_mill_that_reports_but_never_answers_trips_the_watchdog() {
     sim.with_machine(|m| m.faults_mut().spec.withhold_ok.push(last));
     let end = d.run(&program());
     assert_eq!(end.stage, Stage::Failed);
-    let reason = end.reason.unwrap();
+    let reason = end.reason.unwrap().to_string();
     assert!(
         reason.contains("watchdog: no progress") && reason.contains("Idle"),
         "{reason}"
@@ -228,7 +228,7 @@ fn stalled_mill_trips_the_watchdog() {
     let end = d.run(&program());
     assert_eq!(end.stage, Stage::Failed);
     assert!(
-        end.reason.as_deref().unwrap().contains("watchdog"),
+        end.reason.as_ref().unwrap().to_string().contains("watchdog"),
         "{:?}",
         end.reason
     );
@@ -303,7 +303,7 @@ fn a_program_leaving_the_travel_is_refused_before_any_motion() {
     text.push_str("G0 X-250\n");
     let end = d.run(&text);
     assert_eq!(end.stage, Stage::Failed);
-    let reason = end.reason.unwrap();
+    let reason = end.reason.unwrap().to_string();
     let line = text.lines().count();
     assert!(
         reason.contains(&format!("line {line}"))

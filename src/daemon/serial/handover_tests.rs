@@ -15,6 +15,7 @@ use super::{Ctl, Task};
 use crate::daemon::config::{MachineSettings, SerialSettings, Timing};
 use crate::daemon::link::{MillCommand, MillStatus, Program, StreamEvent};
 use crate::daemon::position::PositionTrust;
+use crate::daemon::stop::StopReason;
 
 /// How long the scripted mill waits for the daemon before the test fails (never reached
 /// when the daemon behaves; only a hang ends there).
@@ -218,8 +219,10 @@ async fn an_alarm_split_as_a_stream_starts_or_ends_is_not_lost() {
         let mut events = rig.stream().await;
         rig.send(&hard[k..]).await;
         match outcome(&mut events).await {
-            StreamEvent::Failed { reason, .. } => {
-                assert!(reason.contains("ALARM:1"), "k = {k}: {reason}")
+            StreamEvent::Failed {
+                reason: StopReason::Alarm { alarm, .. },
+            } => {
+                assert!(alarm.starts_with("ALARM:1"), "k = {k}: {alarm}")
             }
             other => panic!("k = {k}: {other:?}"),
         }
@@ -238,8 +241,7 @@ async fn an_alarm_split_as_a_stream_starts_or_ends_is_not_lost() {
     rig.stop().await;
 }
 
-/// The job's record carries the failed line; its reason must not name it a second time
-/// (the CLI prints "reason (line N)").
+/// The reason carries the failed line apart from the mill's error text.
 #[tokio::test(flavor = "current_thread")]
 async fn a_refused_line_fails_the_stream_with_a_reason_that_does_not_repeat_the_line() {
     let mut rig = Rig::start().await;
@@ -252,10 +254,12 @@ async fn a_refused_line_fails_the_stream_with_a_reason_that_does_not_repeat_the_
     rig.expect(&[0x18]).await;
     rig.send(b"\r\nGrbl 1.1h ['$' for help]\r\n").await;
     match outcome(&mut events).await {
-        StreamEvent::Failed { line, reason } => {
-            assert_eq!(line, Some(1));
-            assert!(reason.starts_with("error:22"), "{reason}");
-            assert!(!reason.contains("line"), "{reason}");
+        StreamEvent::Failed {
+            reason: StopReason::MillError { line, error },
+        } => {
+            assert_eq!(line, 1);
+            assert!(error.starts_with("error:22"), "{error}");
+            assert!(!error.contains("line"), "{error}");
         }
         other => panic!("{other:?}"),
     }

@@ -43,6 +43,7 @@ use super::link::{
     StreamEvent,
 };
 use super::position::PositionTrust;
+use super::stop::{Check, StopReason};
 
 /// GRBL 1.1h's planner on an Uno, until `[OPT:]` says otherwise.
 const DEFAULT_PLANNER_BLOCKS: u16 = 15;
@@ -363,8 +364,10 @@ impl Task {
             Ctl::Stream { events, .. } => {
                 self.streaming.store(false, Ordering::SeqCst);
                 let _ = events.try_send(StreamEvent::Failed {
-                    line: None,
-                    reason: format!("no mill connected ({problem})"),
+                    reason: StopReason::refused(
+                        Check::Link,
+                        format!("no mill connected ({problem})"),
+                    ),
                 });
             }
             Ctl::Operate { reply, .. } => {
@@ -677,8 +680,10 @@ impl Task {
                     if let Err(why) = self.await_answers(r, &mut unanswered).await {
                         self.streaming.store(false, Ordering::SeqCst);
                         let _ = events.try_send(StreamEvent::Failed {
-                            line: None,
-                            reason: why.clone(),
+                            reason: StopReason::MillFault {
+                                line: None,
+                                detail: why.clone(),
+                            },
                         });
                         return Some(why);
                     }

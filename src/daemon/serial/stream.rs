@@ -19,6 +19,7 @@ use tokio::time::Instant;
 
 use super::{alarm_text, error_text, override_bytes, write, Ctl, Reader, Task, Writer};
 use crate::daemon::link::{LinkError, MillCommand, Program, StreamEvent};
+use crate::daemon::stop::{Check, StopReason};
 
 impl Task {
     /// Streams one program. `Err` only when the link itself failed (the job is failed too).
@@ -30,13 +31,15 @@ impl Task {
         program: Program,
         events: &mpsc::Sender<StreamEvent>,
     ) -> Result<(), String> {
-        let fail = |line: Option<u64>, reason: String| StreamEvent::Failed { line, reason };
+        let fail = |reason: StopReason| StreamEvent::Failed { reason };
         let pp = match PProgram::from_lines(
             program.lines.iter().map(|(n, t)| (*n as usize, t.as_str())),
         ) {
             Ok(p) => p,
             Err(e) => {
-                let _ = events.send(fail(None, format!("job.nc: {e}"))).await;
+                let _ = events
+                    .send(fail(StopReason::refused(Check::Program, format!("job.nc: {e}"))))
+                    .await;
                 return Ok(());
             }
         };
@@ -48,7 +51,7 @@ impl Task {
         let mut s = match Streamer::new(pp, cfg) {
             Ok(s) => s,
             Err(e) => {
-                let _ = events.send(fail(None, e.to_string())).await;
+                let _ = events.send(fail(StopReason::refused(Check::Program, e))).await;
                 return Ok(());
             }
         };
@@ -57,7 +60,7 @@ impl Task {
         s.start(now());
         let mut acked: Vec<u64> = Vec::new();
         let mut executed = program.done_before;
-        let mut failure: Option<(Option<u64>, String)> = None;
+        let mut failure: Option<StopReason> = None;
         let mut last_rx = Instant::now();
         let dead = self.timing.status_poll * self.timing.dead_after_polls;
         let mut buf = [0u8; 1024];
@@ -72,15 +75,21 @@ impl Task {
                         if failure.is_none() {
                             // Stop what is already buffered too: hold, wait for Hold:0, reset.
                             // The line goes with the failure, not into its reason.
-                            failure = Some((Some(line as u64), error_text(code)));
+                            failure = Some(StopReason::MillError {
+                                line: line as u64,
+                                error: error_text(code),
+                            });
                             s.abort();
                         }
                     }
                     PEvent::Alarm { code } => {
-                        let reason = format!("{} during the job", alarm_text(code));
-                        self.problem(reason.clone());
+                        let reason = StopReason::Alarm {
+                            alarm: alarm_text(code),
+                            line: acked.last().map(|l| l + 1),
+                        };
+                        self.problem(reason.to_string());
                         self.alarm_seen(code);
-                        let _ = events.send(fail(acked.last().map(|l| l + 1), reason)).await;
+                        let _ = events.send(fail(reason)).await;
                         return Ok(());
                     }
                     PEvent::Status(st) => {
@@ -107,7 +116,7 @@ impl Task {
                                 g.check(&st, a, executed, usize::from(self.planner_blocks()))
                             {
                                 self.problem(v.to_string());
-                                failure = Some((None, v.to_string()));
+                                failure = Some(StopReason::refused(Check::Watch, v));
                                 s.abort();
                             }
                         }
@@ -123,14 +132,17 @@ impl Task {
                         self.problem(reason.clone());
                         self.position_lost("the mill reset by itself during a job".into());
                         let _ = events
-                            .send(fail(unacked.first().map(|l| *l as u64), reason))
+                            .send(fail(StopReason::MillFault {
+                                line: unacked.first().map(|l| *l as u64),
+                                detail: reason,
+                            }))
                             .await;
                         return Ok(());
                     }
                     PEvent::Halted(_) => {}
                     PEvent::UnexpectedResponse(m) => {
                         if failure.is_none() {
-                            failure = Some((None, format!("unexpected {m:?} with nothing in flight: the line count drifted")));
+                            failure = Some(StopReason::MillFault { line: None, detail: format!("unexpected {m:?} with nothing in flight: the line count drifted") });
                             s.abort();
                         }
                     }
@@ -146,10 +158,8 @@ impl Task {
                         return Ok(());
                     }
                     PEvent::Aborted { .. } => {
-                        let (line, reason) = failure
-                            .take()
-                            .unwrap_or((None, "aborted by the operator".into()));
-                        let _ = events.send(fail(line, reason)).await;
+                        let reason = failure.take().unwrap_or(StopReason::Aborted);
+                        let _ = events.send(fail(reason)).await;
                         return Ok(());
                     }
                     PEvent::Garbled(e) => tracing::warn!("mill sent garbage: {e}"),
@@ -213,7 +223,7 @@ impl Task {
                     Some(Ctl::Command(MillCommand::Unlock)) => {}
                     Some(Ctl::Setup(reply)) => { let _ = reply.send(Err(crate::daemon::link::LinkError::Busy("a program is streaming".into()))); }
                     Some(Ctl::Stream { events: other, .. }) => {
-                        let _ = other.try_send(fail(None, "a program is already streaming".into()));
+                        let _ = other.try_send(fail(StopReason::refused(Check::Link, "a program is already streaming")));
                     }
                     Some(Ctl::Operate { reply, .. }) => {
                         let _ = reply.send(Err(LinkError::Busy("a program is streaming".into())));
