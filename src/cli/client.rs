@@ -3,14 +3,14 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use anyhow::{bail, Context};
-use clap::{Args, Subcommand};
 use crate::daemon::api::{Answer, Axis, Event, Reply, Request};
 use crate::daemon::client::Client;
 use crate::daemon::fields::printable;
 use crate::daemon::job::Stage;
 use crate::daemon::journal::JobRecord;
 use crate::daemon::stop::StopReason;
+use anyhow::{bail, Context};
+use clap::{Args, Subcommand};
 
 /// Default socket when neither `--socket` nor `ISOMILL_SOCKET` is given.
 pub const DEFAULT_SOCKET: &str = "/run/isomill/api.sock";

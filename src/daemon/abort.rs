@@ -67,7 +67,10 @@ mod tests {
         let first = aborts.arm(1);
         aborts.disarm(1);
         assert_eq!(aborts.fire(), None);
-        assert!(!first.is_set(), "an abort after the job ended is not about it");
+        assert!(
+            !first.is_set(),
+            "an abort after the job ended is not about it"
+        );
         let mut second = aborts.arm(2);
         // Disarming another job's id leaves this one armed.
         aborts.disarm(1);

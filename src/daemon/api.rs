@@ -15,8 +15,8 @@ use tokio::io::{AsyncBufRead, AsyncBufReadExt};
 
 use super::journal::JobRecord;
 use super::link::{MillStatus, SetupDone};
-use super::store::Unreadable;
 use super::position::PositionTrust;
+use super::store::Unreadable;
 
 /// Longest request line accepted, newline excluded.
 pub const MAX_REQUEST: usize = 64 * 1024;
@@ -247,6 +247,8 @@ pub struct Empty {}
 /// The answer to a request that succeeded. On the wire its fields sit beside `"ok": true`;
 /// which variant a reply holds follows from the request ([`Answer::parse`]).
 #[derive(Debug, Clone, PartialEq, Serialize)]
+// Made once per request and serialised at once: boxing would buy nothing.
+#[allow(clippy::large_enum_variant)]
 #[serde(untagged)]
 pub enum Answer {
     Queued(Queued),
@@ -282,6 +284,8 @@ impl Answer {
 
 /// One reply line: `{"ok": true, <answer's fields>}` or `{"ok": false, "error": "..."}`.
 #[derive(Debug, Clone, PartialEq)]
+// Made once per request and serialised at once: boxing would buy nothing.
+#[allow(clippy::large_enum_variant)]
 pub enum Reply {
     Ok(Answer),
     Err(String),
@@ -411,7 +415,10 @@ mod tests {
                     aborted: vec![2, 3],
                 }),
             ),
-            (Request::Abort, Answer::Aborting(Aborting { aborting: None })),
+            (
+                Request::Abort,
+                Answer::Aborting(Aborting { aborting: None }),
+            ),
             (
                 Request::ResumeJob {
                     id: 1,
@@ -432,11 +439,12 @@ mod tests {
             assert_eq!(Reply::parse(&req, v).unwrap(), reply);
         }
         // The wire keeps its shape: the answer's fields beside `ok`.
-        let v = serde_json::to_value(Reply::Ok(Answer::Cleared(Cleared { aborted: vec![5] })))
+        let line = serde_json::to_string(&Reply::Ok(Answer::Cleared(Cleared { aborted: vec![5] })))
             .unwrap();
-        assert_eq!(v.to_string(), r#"{"ok":true,"aborted":[5]}"#);
-        let e = serde_json::to_value(Reply::error("no")).unwrap();
-        assert_eq!(e.to_string(), r#"{"ok":false,"error":"no"}"#);
+        assert_eq!(line, r#"{"ok":true,"aborted":[5]}"#);
+        let line = serde_json::to_string(&Reply::error("no")).unwrap();
+        assert_eq!(line, r#"{"ok":false,"error":"no"}"#);
+        let e = serde_json::from_str(&line).unwrap();
         assert_eq!(
             Reply::parse(&Request::Status, e).unwrap(),
             Reply::Err("no".into())

@@ -112,7 +112,12 @@ fn journal_error(stage: Stage) -> impl FnOnce(super::DaemonError) -> StopReason 
 }
 
 /// Moves the job on to `stage`, unless the operator has aborted it.
-async fn stage(d: &Daemon, id: u64, stage: Stage, abort: &AbortSignal) -> Result<JobRecord, StopReason> {
+async fn stage(
+    d: &Daemon,
+    id: u64,
+    stage: Stage,
+    abort: &AbortSignal,
+) -> Result<JobRecord, StopReason> {
     if abort.is_set() {
         return Err(StopReason::Aborted);
     }
@@ -227,8 +232,7 @@ async fn stages(d: &Arc<Daemon>, id: u64, abort: &mut AbortSignal) -> Result<(),
         let mut all = code_lines(&text, JOB_NC).map_err(refused(Check::Program))?;
         let options = isomill_protocol::BuildOptions::new(&setup.options);
         check_options(&all.lines, JOB_NC, &options).map_err(refused(Check::Options))?;
-        let mut start =
-            bounds::Start::from_setup(&setup).map_err(refused(Check::MillSetup))?;
+        let mut start = bounds::Start::from_setup(&setup).map_err(refused(Check::MillSetup))?;
         if resuming {
             // Where the tool is now says nothing about where the program began: the lead-in
             // retracts and moves first.
@@ -318,12 +322,15 @@ fn checked_envelope(
             Some(false) => "off ($20=0)",
             _ => "not reported in $$",
         };
-        return Err(StopReason::refused(Check::SoftLimits, format!(
-            "the mill's soft limits are {seen}: jobs need them, since GRBL then refuses a \
+        return Err(StopReason::refused(
+            Check::SoftLimits,
+            format!(
+                "the mill's soft limits are {seen}: jobs need them, since GRBL then refuses a \
              target beyond its travel before moving (the last guard against a line damaged \
              on the wire); turn them on (homing $22=1, then $20=1) or set \
              machine.require_soft_limits = false"
-        )));
+            ),
+        ));
     }
     let mut travel = m.travel_mm;
     for (t, mill) in travel.iter_mut().zip(setup.travel) {

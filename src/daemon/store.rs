@@ -469,7 +469,15 @@ impl Store {
             "{} (resumed from job {id} after line {from_line})",
             old.name
         );
-        self.submit(name, JobSource::Resume { job: id, path: program }, None, from_line)
+        self.submit(
+            name,
+            JobSource::Resume {
+                job: id,
+                path: program,
+            },
+            None,
+            from_line,
+        )
     }
 
     /// Queues the resume of job `id` (see [`Store::resume_job`]) and records that the mill's

@@ -169,7 +169,12 @@ fn mill_error_fails_at_its_line_and_sends_nothing_after() {
     let end = d.run(&program());
     assert_eq!(end.stage, Stage::Failed);
     assert_eq!(end.error_line, Some(k), "{:?}", end.reason);
-    assert!(end.reason.as_ref().unwrap().to_string().contains("error:20"));
+    assert!(end
+        .reason
+        .as_ref()
+        .unwrap()
+        .to_string()
+        .contains("error:20"));
     // After the refused line, at most what was already in flight in the 128-byte RX buffer
     // (program lines are at least 20 bytes) reached the mill.
     let got = sim.lines_received() - setup;
@@ -228,7 +233,11 @@ fn stalled_mill_trips_the_watchdog() {
     let end = d.run(&program());
     assert_eq!(end.stage, Stage::Failed);
     assert!(
-        end.reason.as_ref().unwrap().to_string().contains("watchdog"),
+        end.reason
+            .as_ref()
+            .unwrap()
+            .to_string()
+            .contains("watchdog"),
         "{:?}",
         end.reason
     );

@@ -38,7 +38,10 @@ impl Task {
             Ok(p) => p,
             Err(e) => {
                 let _ = events
-                    .send(fail(StopReason::refused(Check::Program, format!("job.nc: {e}"))))
+                    .send(fail(StopReason::refused(
+                        Check::Program,
+                        format!("job.nc: {e}"),
+                    )))
                     .await;
                 return Ok(());
             }
@@ -51,7 +54,9 @@ impl Task {
         let mut s = match Streamer::new(pp, cfg) {
             Ok(s) => s,
             Err(e) => {
-                let _ = events.send(fail(StopReason::refused(Check::Program, e))).await;
+                let _ = events
+                    .send(fail(StopReason::refused(Check::Program, e)))
+                    .await;
                 return Ok(());
             }
         };
