@@ -501,3 +501,65 @@ fn operator_abort_ends_the_job_as_aborted() {
     );
     r.stop();
 }
+
+/// The client reads every reply into the type the daemon wrote it from.
+#[test]
+fn replies_arrive_typed() {
+    use isomill::daemon::api::{Answer, Cleared, Queued};
+    let dir = tempfile::tempdir().unwrap();
+    let (mill, _) = FakeMill::new(Script::Stall);
+    let r = start(dir.path(), mill, false);
+    let mut c = r.client();
+    let mut sub = subscribe(&r);
+    let nc = write_nc(dir.path(), "a.nc", 5);
+    let submit = Request::Submit {
+        job_toml: None,
+        gcode: Some(nc.clone()),
+        base_dir: None,
+        name: Some("typed".into()),
+    };
+    let Answer::Queued(Queued { job, note: None }) = c.call(&submit).unwrap() else {
+        panic!("submit answers the job queued")
+    };
+    assert_eq!((job.name.as_str(), job.stage), ("typed", Stage::Queued));
+    let Answer::Queued(Queued { job: next, .. }) = c.call(&submit).unwrap() else {
+        panic!("submit answers the job queued")
+    };
+    // The first job streams (and stalls); the second waits behind it.
+    loop {
+        if let Some(Event::Job { job: j }) = sub.next_event().unwrap() {
+            if j.id == job.id && j.stage == Stage::Streaming {
+                break;
+            }
+        }
+    }
+    let st = c.status().unwrap();
+    assert_eq!(st.active.as_ref().map(|j| j.id), Some(job.id));
+    assert_eq!(st.queued, 1);
+    let list = c.jobs().unwrap();
+    assert_eq!(
+        list.jobs.iter().map(|j| j.id).collect::<Vec<_>>(),
+        [job.id, next.id]
+    );
+    assert!(list.unreadable.is_empty());
+    assert_eq!(
+        c.call(&Request::Abort).unwrap(),
+        Answer::Aborting(isomill::daemon::api::Aborting {
+            aborting: Some(job.id)
+        })
+    );
+    let (_, end) = follow(&mut sub, job.id);
+    assert_eq!(end.reason, Some(StopReason::Aborted));
+    assert_eq!(
+        c.call(&Request::Clear).unwrap(),
+        Answer::Cleared(Cleared {
+            aborted: vec![next.id]
+        })
+    );
+    assert_eq!(
+        c.jobs().unwrap().jobs[1].reason,
+        Some(StopReason::Cleared),
+        "a cleared job says so"
+    );
+    r.stop();
+}
