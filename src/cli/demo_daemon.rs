@@ -22,6 +22,7 @@ use crate::daemon::client::Client;
 use crate::daemon::config::{self, MachineSettings};
 use crate::daemon::job::Stage;
 use crate::daemon::journal::JobRecord;
+use crate::daemon::stop::StopReason;
 
 /// How long the serial link may take to find the mill Idle after the daemon starts.
 const CONNECT_TIMEOUT: Duration = Duration::from_secs(30);
@@ -177,11 +178,14 @@ fn follow_job(d: &Background, nc: &Path) -> anyhow::Result<(JobRecord, Vec<Stage
         if job.stage.is_terminal() {
             progress.finish();
             if job.stage != Stage::Done {
-                let why = job
-                    .reason
-                    .as_ref()
-                    .map_or_else(|| "no reason given".into(), ToString::to_string);
-                bail!("the daemon's job {id} {} (job.nc): {why}", job.stage);
+                let why = match &job.reason {
+                    Some(StopReason::MillError { line, error }) => {
+                        format!(" at line {line} of job.nc: {error}")
+                    }
+                    Some(r) => format!(": {r}"),
+                    None => ": no reason given".into(),
+                };
+                bail!("the daemon's job {id} {}{why}", job.stage);
             }
             return Ok((job, stages, t0.elapsed().as_secs_f64()));
         }
