@@ -14,6 +14,9 @@
 //!   character-counting sender.
 //! - [`codes`]: the error and alarm tables; [`options`]: the `$I` build options and the
 //!   lines each decides.
+//! - [`reader`]: a program read line by line into machine-coordinate motions;
+//!   [`mod@bounds`]: those motions against the machine travel and the stock, both an
+//!   [`Aabb`] ([`aabb`]).
 //! - [`motion`]: GRBL's planner arithmetic (junction speeds, replanning, look-ahead run
 //!   time), shared by the simulated mill and the host's run-time estimate.
 //!
@@ -26,7 +29,9 @@
 //! Where GRBL relies on C's float→integer conversions (`G300`, `T` and `L` values) the
 //! x86 PC build's wrap-around is reproduced.
 
+pub mod aabb;
 pub mod block;
+pub mod bounds;
 pub mod codes;
 pub mod framing;
 pub mod message;
@@ -37,12 +42,14 @@ pub mod numfmt;
 pub mod options;
 pub mod preparse;
 pub mod program;
+pub mod reader;
 pub mod realtime;
 pub mod status;
 pub mod streamer;
 pub mod system;
 pub mod validate;
 
+pub use aabb::{Aabb, AabbError};
 pub use block::{parse_block, parse_jog, parse_preparsed, Block, CoolantCommand, NonModal};
 pub use codes::{AlarmCode, Feedback, GrblError};
 pub use framing::MessageParser;

@@ -13,7 +13,7 @@ use crate::options::{BuildOptions, BuildOptionsError};
 use crate::pins::{Pins, PinsParseError};
 use crate::server::{Sim, SimConfig, SimError};
 use crate::settings::{Settings, SettingsFileError};
-use crate::stock::{HeightField, HeightFieldIoError, StockBox, StockParseError};
+use crate::stock::{HeightField, HeightFieldIoError, StockBox};
 use crate::tool::{Tool, ToolParseError};
 use crate::verify::{compare, write_deviation_png, VerifyError};
 
@@ -47,7 +47,7 @@ pub enum AppError {
     #[error("--tool: {0}")]
     Tool(#[from] ToolParseError),
     #[error("--stock: {0}")]
-    Stock(#[from] StockParseError),
+    Stock(#[from] isomill_protocol::AabbError),
     #[error("--faults: {0}")]
     Faults(#[from] FaultParseError),
     #[error("--settings: {0}")]

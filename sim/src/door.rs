@@ -86,25 +86,19 @@ impl Machine {
     /// The restore delays are over: the motion resumes.
     pub(crate) fn finish_door_restore(&mut self) {
         self.door_restore_until = None;
-        self.planner.resume();
-        self.cycle_t0 = self.now;
-        self.state = if self.planner.is_empty() {
-            State::Idle
-        } else {
-            State::Run
-        };
+        self.resume_motion();
     }
 
-    /// The `Door:N` of a status report.
-    pub(crate) fn door_state_name(&self) -> &'static str {
+    /// The `N` of a status report's `Door:N`.
+    pub(crate) fn door_phase(&self) -> u8 {
         if self.door_restore_until.is_some() {
-            "Door:3"
+            3
         } else if !self.suspend_off {
-            "Door:2"
+            2
         } else if self.door_ajar() {
-            "Door:1"
+            1
         } else {
-            "Door:0"
+            0
         }
     }
 }

@@ -4,6 +4,8 @@
 //! - [`planner`], [`clock`], [`link`]: motion, simulated time, the paced serial link.
 //! - [`stock`], [`tool`], [`removal`], [`cut`]: the height-field stock and material removal.
 //! - [`verify`]: comparing a cut with a target surface.
+//! - [`realtime`], [`status`]: the protocol crate's realtime bytes and status report, acted on
+//!   and filled in by the mill.
 //! - [`faults`]: seeded fault injection; [`pty`] and [`server`]: the pseudo-terminal mill.
 
 pub mod app;

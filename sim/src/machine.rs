@@ -11,7 +11,7 @@
 
 use std::collections::VecDeque;
 
-use isomill_protocol::{LineAssembler, ModalState, Offsets};
+use isomill_protocol::{classify_rx_byte, LineAssembler, ModalState, Offsets, Realtime, RxByte};
 
 use crate::cut::{CutStats, Cutter};
 use crate::faults::{FaultEvent, FaultSpec, Faults, LineFault};
@@ -20,7 +20,6 @@ use crate::options::BuildOptions;
 pub(crate) use crate::pending::{Pending, PendingMove, Step};
 use crate::pins::Pins;
 use crate::planner::{Piece, Planner};
-pub use crate::realtime::rt;
 pub use crate::timers::{ABORT_PAUSE_S, QUEUED_SEGMENTS, SEGMENT_S};
 
 /// GRBL's time to parse and plan a line on a 16 MHz AVR (3 to 5 ms), seconds.
@@ -305,15 +304,14 @@ impl Machine {
                 self.eeprom_lost += 1;
                 continue;
             }
-            match b {
-                rt::STATUS => self.status_requested = true,
-                rt::HOLD => self.feed_hold(),
-                rt::START => self.cycle_start(),
-                rt::RESET => {
-                    self.soft_reset();
-                }
-                0x80..=0xFF => self.realtime_ext(b),
-                _ => {
+            match classify_rx_byte(b) {
+                RxByte::Realtime(Realtime::StatusQuery) => self.status_requested = true,
+                RxByte::Realtime(Realtime::FeedHold) => self.feed_hold(),
+                RxByte::Realtime(Realtime::CycleStart) => self.cycle_start(),
+                RxByte::Realtime(Realtime::SoftReset) => self.soft_reset(),
+                RxByte::Realtime(c) => self.realtime_ext(c),
+                RxByte::Discarded => {}
+                RxByte::Buffered(b) => {
                     // The firmware drains the buffer as fast as it can: bytes only pile
                     // up (and overflow) while the main loop is blocked.
                     self.rx.push(b);

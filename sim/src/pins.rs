@@ -88,43 +88,54 @@ impl Pins {
     pub fn probe_triggered(&self, invert: bool) -> bool {
         self.probe != invert
     }
-    /// The status report's `Pn:` letters (GRBL's order: P, X, Y, Z, D), empty if none.
-    pub fn report(&self, invert_limits: bool, invert_probe: bool, door_pin: bool) -> String {
-        let mut s = String::new();
-        if self.probe_triggered(invert_probe) {
-            s.push('P');
-        }
+    /// The inputs a status report's `Pn:` shows (the door only in a build with its pin).
+    pub fn report(
+        &self,
+        invert_limits: bool,
+        invert_probe: bool,
+        door_pin: bool,
+    ) -> isomill_protocol::Pins {
         let lim = self.limits_triggered(invert_limits);
-        for (i, c) in ['X', 'Y', 'Z'].into_iter().enumerate() {
-            if lim & (1 << i) != 0 {
-                s.push(c);
-            }
+        isomill_protocol::Pins {
+            probe: self.probe_triggered(invert_probe),
+            x: lim & 1 != 0,
+            y: lim & 2 != 0,
+            z: lim & 4 != 0,
+            door: door_pin && self.door_open,
+            ..isomill_protocol::Pins::default()
         }
-        if door_pin && self.door_open {
-            s.push('D');
-        }
-        s
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use isomill_protocol::{MachineState, StatusReport};
+
+    /// The `Pn:` letters of a report with these inputs, empty if none.
+    fn pn(p: isomill_protocol::Pins) -> String {
+        let mut r = StatusReport::new(MachineState::Idle, [0.0; 3]);
+        r.pins = Some(p);
+        let s = r.format(false);
+        s.split("|Pn:")
+            .nth(1)
+            .map_or(String::new(), |t| t.trim_end_matches('>').to_string())
+    }
 
     #[test]
     fn idle_high_inputs_read_as_triggered_only_when_inverted() {
         let p = Pins::default();
-        assert_eq!(p.report(false, false, true), "");
-        assert_eq!(p.report(true, false, true), "XYZ");
-        assert_eq!(p.report(false, true, true), "P");
+        assert_eq!(pn(p.report(false, false, true)), "");
+        assert_eq!(pn(p.report(true, false, true)), "XYZ");
+        assert_eq!(pn(p.report(false, true, true)), "P");
         let q: Pins = "Z,P,door".parse().unwrap();
-        assert_eq!(q.report(false, false, true), "PZD");
+        assert_eq!(pn(q.report(false, false, true)), "PZD");
         assert_eq!(
-            q.report(false, false, false),
+            pn(q.report(false, false, false)),
             "PZ",
             "no door pin in this build"
         );
-        assert_eq!(q.report(true, true, false), "XY");
+        assert_eq!(pn(q.report(true, true, false)), "XY");
         assert_eq!(q.to_string(), "Z,P,door");
         assert_eq!("none".parse::<Pins>().unwrap(), Pins::default());
         assert!("Q".parse::<Pins>().is_err());

@@ -1,60 +1,37 @@
 //! Realtime commands: feed hold, cycle start, overrides, jog cancel (acted on as the bytes
-//! arrive, before the RX buffer).
+//! arrive, before the RX buffer). The bytes are the protocol crate's [`Realtime`] table.
+
+use isomill_protocol::Realtime;
 
 use crate::machine::{Machine, State};
 use crate::pending::Step;
 use crate::report;
 
-/// Realtime command bytes (picked off before the RX buffer).
-pub mod rt {
-    pub const STATUS: u8 = b'?';
-    pub const HOLD: u8 = b'!';
-    pub const START: u8 = b'~';
-    pub const RESET: u8 = 0x18;
-    pub const DOOR: u8 = 0x84;
-    pub const JOG_CANCEL: u8 = 0x85;
-    pub const FEED_100: u8 = 0x90;
-    pub const FEED_P10: u8 = 0x91;
-    pub const FEED_M10: u8 = 0x92;
-    pub const FEED_P1: u8 = 0x93;
-    pub const FEED_M1: u8 = 0x94;
-    pub const RAPID_100: u8 = 0x95;
-    pub const RAPID_50: u8 = 0x96;
-    pub const RAPID_25: u8 = 0x97;
-    pub const SPINDLE_100: u8 = 0x99;
-    pub const SPINDLE_P10: u8 = 0x9A;
-    pub const SPINDLE_M10: u8 = 0x9B;
-    pub const SPINDLE_P1: u8 = 0x9C;
-    pub const SPINDLE_M1: u8 = 0x9D;
-    pub const SPINDLE_STOP: u8 = 0x9E;
-    pub const FLOOD: u8 = 0xA0;
-    pub const MIST: u8 = 0xA1;
-}
-
 impl Machine {
-    pub(crate) fn realtime_ext(&mut self, b: u8) {
+    /// The commands beyond `?`, `!`, `~` and ctrl-x.
+    pub(crate) fn realtime_ext(&mut self, c: Realtime) {
         let p = &mut self.planner;
         let (f0, r0, s0) = (p.feed_ovr, p.rapid_ovr, self.spindle_ovr);
-        match b {
-            rt::JOG_CANCEL if self.state == State::Jog && !self.jog_cancel => {
+        match c {
+            Realtime::JogCancel if self.state == State::Jog && !self.jog_cancel => {
                 self.jog_cancel = true;
                 self.begin_stop();
             }
-            rt::DOOR => self.door_event(),
-            rt::FEED_100 => p.feed_ovr = 100,
-            rt::FEED_P10 => p.feed_ovr = (p.feed_ovr + 10).min(200),
-            rt::FEED_M10 => p.feed_ovr = p.feed_ovr.saturating_sub(10).max(10),
-            rt::FEED_P1 => p.feed_ovr = (p.feed_ovr + 1).min(200),
-            rt::FEED_M1 => p.feed_ovr = p.feed_ovr.saturating_sub(1).max(10),
-            rt::RAPID_100 => p.rapid_ovr = 100,
-            rt::RAPID_50 => p.rapid_ovr = 50,
-            rt::RAPID_25 => p.rapid_ovr = 25,
-            rt::SPINDLE_100 => self.spindle_ovr = 100,
-            rt::SPINDLE_P10 => self.spindle_ovr = (self.spindle_ovr + 10).min(200),
-            rt::SPINDLE_M10 => self.spindle_ovr = self.spindle_ovr.saturating_sub(10).max(10),
-            rt::SPINDLE_P1 => self.spindle_ovr = (self.spindle_ovr + 1).min(200),
-            rt::SPINDLE_M1 => self.spindle_ovr = self.spindle_ovr.saturating_sub(1).max(10),
-            rt::SPINDLE_STOP if self.state == State::Hold && self.hold_complete() => {
+            Realtime::SafetyDoor => self.door_event(),
+            Realtime::FeedOverrideReset => p.feed_ovr = 100,
+            Realtime::FeedOverridePlus10 => p.feed_ovr = (p.feed_ovr + 10).min(200),
+            Realtime::FeedOverrideMinus10 => p.feed_ovr = p.feed_ovr.saturating_sub(10).max(10),
+            Realtime::FeedOverridePlus1 => p.feed_ovr = (p.feed_ovr + 1).min(200),
+            Realtime::FeedOverrideMinus1 => p.feed_ovr = p.feed_ovr.saturating_sub(1).max(10),
+            Realtime::RapidOverrideFull => p.rapid_ovr = 100,
+            Realtime::RapidOverrideHalf => p.rapid_ovr = 50,
+            Realtime::RapidOverrideQuarter => p.rapid_ovr = 25,
+            Realtime::SpindleOverrideReset => self.spindle_ovr = 100,
+            Realtime::SpindleOverridePlus10 => self.spindle_ovr = (self.spindle_ovr + 10).min(200),
+            Realtime::SpindleOverrideMinus10 => self.spindle_ovr = self.spindle_ovr.saturating_sub(10).max(10),
+            Realtime::SpindleOverridePlus1 => self.spindle_ovr = (self.spindle_ovr + 1).min(200),
+            Realtime::SpindleOverrideMinus1 => self.spindle_ovr = self.spindle_ovr.saturating_sub(1).max(10),
+            Realtime::SpindleStopToggle if self.state == State::Hold && self.hold_complete() => {
                 if self.spindle_stopped {
                     self.restore_spindle();
                 } else if self.modal.spindle != isomill_protocol::Spindle::Off {
@@ -63,19 +40,19 @@ impl Machine {
                     self.counters.ovr = 0;
                 }
             }
-            rt::FLOOD if matches!(self.state, State::Idle | State::Run | State::Hold) => {
+            Realtime::FloodToggle if matches!(self.state, State::Idle | State::Run | State::Hold) => {
                 self.modal.coolant.flood = !self.modal.coolant.flood;
                 self.counters.ovr = 0;
             }
             // Only a build with mist coolant (`M`) has this command.
-            rt::MIST
+            Realtime::MistToggle
                 if self.options.mist()
                     && matches!(self.state, State::Idle | State::Run | State::Hold) =>
             {
                 self.modal.coolant.mist = !self.modal.coolant.mist;
                 self.counters.ovr = 0;
             }
-            // Anything else ≥ 0x80 is ignored.
+            // `?`, `!`, `~` and ctrl-x are handled with the RX bytes.
             _ => {}
         }
         let p = &self.planner;
@@ -136,6 +113,11 @@ impl Machine {
         if self.spindle_stopped {
             self.restore_spindle();
         }
+        self.resume_motion();
+    }
+
+    /// The planner runs again: Run, or Idle if it has nothing left.
+    pub(crate) fn resume_motion(&mut self) {
         self.planner.resume();
         self.cycle_t0 = self.now;
         self.state = if self.planner.is_empty() {

@@ -1,5 +1,8 @@
 //! Status reports (`<State|MPos:…|…>`) with GRBL's WCO/Ov refresh counters.
 
+use isomill_protocol::modal::MM_PER_INCH;
+use isomill_protocol::{Accessories, MachineState, Position, Spindle, StatusReport};
+
 use crate::machine::{Machine, State};
 use crate::report;
 
@@ -12,19 +15,18 @@ impl Machine {
         }
     }
 
-    /// The state word of a status report.
-    pub fn state_name(&self) -> &'static str {
+    /// The state of a status report.
+    pub fn machine_state(&self) -> MachineState {
         match self.state {
-            State::Idle => "Idle",
-            State::Run => "Run",
-            State::Hold if self.planner.speed() > 0.0 => "Hold:1",
-            State::Hold => "Hold:0",
-            State::Jog => "Jog",
-            State::Home => "Home",
-            State::Alarm => "Alarm",
-            State::Check => "Check",
-            State::Sleep => "Sleep",
-            State::Door => self.door_state_name(),
+            State::Idle => MachineState::Idle,
+            State::Run => MachineState::Run,
+            State::Hold => MachineState::Hold(u8::from(self.planner.speed() > 0.0)),
+            State::Jog => MachineState::Jog,
+            State::Home => MachineState::Home,
+            State::Alarm => MachineState::Alarm,
+            State::Check => MachineState::Check,
+            State::Sleep => MachineState::Sleep,
+            State::Door => MachineState::Door(self.door_phase()),
         }
     }
 
@@ -39,53 +41,37 @@ impl Machine {
         ]
     }
 
-    /// Build a status report (advancing GRBL's refresh counters).
+    /// Build a status report (advancing GRBL's refresh counters), formatted by the protocol
+    /// crate.
     pub fn status_report(&mut self) -> String {
         let inches = self.settings.report_inches();
+        let unit = |v: [f64; 3]| v.map(|x| if inches { x / MM_PER_INCH } else { x });
         let mask = self.settings.status_mask();
         let pos = self.step_position();
         let wco = self.wco();
-        let mut s = format!("<{}", self.state_name());
-        if mask & 1 != 0 {
-            s.push_str("|MPos:");
-            s.push_str(&report::coords(pos, inches));
-        } else {
-            s.push_str("|WPos:");
-            s.push_str(&report::coords(
-                [pos[0] - wco[0], pos[1] - wco[1], pos[2] - wco[2]],
-                inches,
-            ));
+        let mut r = StatusReport::new(self.machine_state(), unit(pos));
+        if mask & 1 == 0 {
+            r.position = Position::Work(unit(std::array::from_fn(|a| pos[a] - wco[a])));
         }
         if mask & 2 != 0 {
-            s.push_str(&format!(
-                "|Bf:{},{}",
-                self.planner.available(),
-                self.rx.free()
-            ));
+            let narrow = |n: usize| u16::try_from(n).unwrap_or(u16::MAX);
+            r.buffer = Some((narrow(self.planner.available()), narrow(self.rx.free())));
         }
         if self.options.line_numbers() {
-            if let Some(n) = self.planner.front().and_then(|b| b.line).filter(|&n| n > 0) {
-                s.push_str(&format!("|Ln:{n}"));
-            }
+            r.line = self.planner.front().and_then(|b| b.line).filter(|&n| n > 0);
         }
         let feed = if self.planner.is_empty() {
             0.0
         } else {
             self.planner.speed() * 60.0
         };
-        s.push_str("|FS:");
-        s.push_str(&report::rate(feed, inches));
-        s.push(',');
-        s.push_str(&report::rpm(self.rpm));
-        let pins = self.pins.report(
+        r.feed = Some(if inches { feed / MM_PER_INCH } else { feed });
+        r.spindle = Some(self.rpm);
+        r.pins = Some(self.pins.report(
             self.settings.get(5).unwrap_or(0.0) != 0.0,
             self.settings.get(6).unwrap_or(0.0) != 0.0,
             self.options.door_pin(),
-        );
-        if !pins.is_empty() {
-            s.push_str("|Pn:");
-            s.push_str(&pins);
-        }
+        ));
         let busy = matches!(
             self.state,
             State::Home | State::Run | State::Hold | State::Jog | State::Door
@@ -101,8 +87,7 @@ impl Machine {
             if self.counters.ovr == 0 {
                 self.counters.ovr = 1;
             }
-            s.push_str("|WCO:");
-            s.push_str(&report::coords(wco, inches));
+            r.wco = Some(unit(wco));
         }
         if self.counters.ovr > 0 {
             self.counters.ovr -= 1;
@@ -112,38 +97,26 @@ impl Machine {
             } else {
                 report::OVR_IDLE
             } - 1;
-            s.push_str(&format!(
-                "|Ov:{},{},{}",
-                self.planner.feed_ovr, self.planner.rapid_ovr, self.spindle_ovr
-            ));
+            let p = &self.planner;
+            r.overrides = Some((p.feed_ovr, p.rapid_ovr, self.spindle_ovr));
             // `A:` shows the outputs, which a spindle stop or a door may have switched off.
             let (sp, c) = self.outputs();
-            let on = sp != isomill_protocol::Spindle::Off;
-            if on || c.flood || c.mist {
-                s.push_str("|A:");
-                match sp {
-                    isomill_protocol::Spindle::Cw => s.push('S'),
-                    isomill_protocol::Spindle::Ccw => s.push('C'),
-                    isomill_protocol::Spindle::Off => {}
-                }
-                if c.flood {
-                    s.push('F');
-                }
-                if c.mist {
-                    s.push('M');
-                }
-            }
+            r.accessories = Some(Accessories {
+                spindle_cw: sp == Spindle::Cw,
+                spindle_ccw: sp == Spindle::Ccw,
+                flood: c.flood,
+                mist: c.mist,
+            });
         }
-        s.push('>');
-        s
+        r.format(inches)
     }
 
     /// The spindle and coolant as the output pins have them.
-    pub(crate) fn outputs(&self) -> (isomill_protocol::Spindle, isomill_protocol::Coolant) {
+    pub(crate) fn outputs(&self) -> (Spindle, isomill_protocol::Coolant) {
         let mut sp = self.modal.spindle;
         let mut c = self.modal.coolant;
         if self.spindle_stopped || self.suspend_off {
-            sp = isomill_protocol::Spindle::Off;
+            sp = Spindle::Off;
         }
         if self.suspend_off {
             c = isomill_protocol::Coolant::default();
@@ -158,7 +131,7 @@ impl Machine {
 
     /// Recompute the spindle speed GRBL reports (override applied, clamped to `$30`/`$31`).
     pub(crate) fn update_rpm(&mut self) {
-        self.rpm = if self.outputs().0 == isomill_protocol::Spindle::Off {
+        self.rpm = if self.outputs().0 == Spindle::Off {
             0.0
         } else {
             let max = self.settings.max_rpm();

@@ -10,49 +10,8 @@ use std::path::Path;
 
 use exr::prelude::*;
 
-/// An axis-aligned stock box in machine mm.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct StockBox {
-    pub min: [f64; 3],
-    pub max: [f64; 3],
-}
-
-/// A stock spec that could not be parsed.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("invalid stock {spec:?}: {why} (expected X0,Y0,Z0:X1,Y1,Z1 in mm)")]
-pub struct StockParseError {
-    spec: String,
-    why: &'static str,
-}
-
-impl std::str::FromStr for StockBox {
-    type Err = StockParseError;
-    fn from_str(spec: &str) -> std::result::Result<Self, Self::Err> {
-        let err = |why| StockParseError {
-            spec: spec.to_string(),
-            why,
-        };
-        let (a, b) = spec.split_once(':').ok_or_else(|| err("missing ':'"))?;
-        let parse3 = |s: &str| -> std::result::Result<[f64; 3], StockParseError> {
-            let v: Vec<f64> = s
-                .split(',')
-                .map(|t| t.trim().parse::<f64>())
-                .collect::<std::result::Result<_, _>>()
-                .map_err(|_| err("bad number"))?;
-            match v.as_slice() {
-                [x, y, z] if v.iter().all(|c| c.is_finite()) => Ok([*x, *y, *z]),
-                _ => Err(err("need three finite numbers per corner")),
-            }
-        };
-        let (p, q) = (parse3(a)?, parse3(b)?);
-        let min = [p[0].min(q[0]), p[1].min(q[1]), p[2].min(q[2])];
-        let max = [p[0].max(q[0]), p[1].max(q[1]), p[2].max(q[2])];
-        if (0..3).any(|i| max[i] - min[i] <= 0.0) {
-            return Err(err("box has zero size"));
-        }
-        Ok(StockBox { min, max })
-    }
-}
+/// The stock box in machine mm, parsed from `X0,Y0,Z0:X1,Y1,Z1`.
+pub type StockBox = isomill_protocol::Aabb;
 
 /// Errors reading or writing a height-field EXR.
 #[derive(Debug, thiserror::Error)]

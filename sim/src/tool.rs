@@ -1,4 +1,9 @@
 //! Cutting tools: flat, ball and bull-nose end mills, as radial profiles above the tip.
+//!
+//! This is the simulator's own tool model, kept apart from the planner's
+//! (`isomill::toolpath::tool`) on purpose: the cut the simulated mill makes is an independent
+//! check of the planner's gouge-free guarantee, so a mistake in one profile is caught by the
+//! other rather than shared by both.
 
 use std::fmt;
 use std::str::FromStr;

@@ -24,7 +24,6 @@ use crate::cutcheck::CutTarget;
 use crate::daemon::config::MachineSettings;
 use crate::daemon::job::PlacementSpec;
 use crate::daemon::planning::stock_box;
-use crate::daemon::runner::envelope;
 use crate::depthmap::DepthMap;
 use crate::render::render;
 use crate::toolpath::{plan, Program, Stock, Tool, ToolShape, ToolpathSettings};
@@ -87,7 +86,7 @@ pub fn to_machine(s: &mut ToolpathSettings, m: &MachineSettings) -> anyhow::Resu
     };
     s.stock = stock_box(&placed, m)?;
     s.safe_z = Some(s.stock.top() + m.safe_z_mm);
-    s.machine.envelope = envelope(m);
+    s.machine.envelope = m.envelope();
     Ok(())
 }
 

@@ -164,7 +164,7 @@ fn parse_direction(s: &str) -> Result<Direction, String> {
 
 fn parse_stock(s: &str) -> Result<Stock, String> {
     s.parse()
-        .map_err(|e: crate::toolpath::ToolpathError| e.to_string())
+        .map_err(|e: isomill_protocol::AabbError| e.to_string())
 }
 
 fn parse_anchor(s: &str) -> Result<Anchor, String> {

@@ -124,6 +124,13 @@ pub struct MachineSettings {
     pub require_soft_limits: bool,
 }
 
+impl MachineSettings {
+    /// Where the tool may go: GRBL's `−$13x … 0`, with the work origin taken at machine zero.
+    pub fn envelope(&self) -> crate::toolpath::MachineEnvelope {
+        crate::toolpath::MachineEnvelope::from_grbl(self.travel_mm, [0.0; 3])
+    }
+}
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct StorageSettings {
     /// Where job directories and the queue state live.

@@ -16,7 +16,6 @@ use thiserror::Error;
 
 use super::config::MachineSettings;
 use super::job::{PlacementSpec, ToolpathSpec};
-use super::runner::envelope;
 use super::store::{JOB_NC, REPORT_JSON};
 use crate::depthmap::DepthMap;
 use crate::render::RenderStats;
@@ -53,7 +52,7 @@ pub fn stock_box(p: &PlacementSpec, m: &MachineSettings) -> Result<Stock, Toolpa
     let top = -m.safe_z_mm;
     let g = p.margin_mm;
     // `0.0 - g`, not `-g`: no margin must not print as `-0` in the program's header.
-    Stock::new([-sx + g, -sy + g, top - sz], [0.0 - g, 0.0 - g, top])
+    Ok(Stock::new([-sx + g, -sy + g, top - sz], [0.0 - g, 0.0 - g, top])?)
 }
 
 /// The planner's settings for a job.
@@ -68,7 +67,7 @@ pub fn settings(input: &PlanInput) -> Result<ToolpathSettings, ToolpathError> {
     s.stepover = Stepover::Given(input.toolpath.stepover_mm);
     s.tolerance = input.toolpath.tolerance_mm;
     s.safe_z = Some(stock.top() + input.machine.safe_z_mm);
-    s.machine.envelope = envelope(&input.machine);
+    s.machine.envelope = input.machine.envelope();
     Ok(s)
 }
 

@@ -223,7 +223,7 @@ async fn stages(d: &Arc<Daemon>, id: u64) -> Result<(), Stop> {
         let mut all = code_lines(&text, JOB_NC).map_err(|e| e.to_string())?;
         let options = isomill_protocol::BuildOptions::new(&setup.options);
         check_options(&all.lines, JOB_NC, &options).map_err(|e| e.to_string())?;
-        let mut start = bounds::Start::from_setup(&setup)?;
+        let mut start = bounds::start_from_setup(&setup)?;
         if resuming {
             // Where the tool is now says nothing about where the program began: the lead-in
             // retracts and moves first.
@@ -283,11 +283,6 @@ async fn stages(d: &Arc<Daemon>, id: u64) -> Result<(), Stop> {
 const RESUME_DWELL_S: f64 = 2.0;
 /// Plunge feed for a resumed job when the tool table is empty, mm/min.
 const DEFAULT_PLUNGE: f64 = 100.0;
-
-/// Where the tool may go: GRBL's `−$13x … 0`, with the work origin taken at machine zero.
-pub fn envelope(m: &super::config::MachineSettings) -> MachineEnvelope {
-    MachineEnvelope::from_grbl(m.travel_mm, [0.0; 3])
-}
 
 /// The mill's offsets, options and settings for the job about to stream.
 async fn mill_setup(d: &Daemon) -> Result<MillSetup, Stop> {

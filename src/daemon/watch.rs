@@ -149,9 +149,9 @@ impl Geometry {
         };
         for s in &checked.steps {
             widen(&s.to);
-            if let Some((a, b)) = &s.arc {
-                widen(a);
-                widen(b);
+            if let Some(b) = &s.arc {
+                widen(&b.min);
+                widen(&b.max);
             }
         }
         for a in 0..3 {
@@ -264,7 +264,7 @@ impl Geometry {
         for i in from..to {
             let s = &self.steps[i];
             let d = match &s.arc {
-                Some((lo, hi)) => dist_to_box(pos, lo, hi),
+                Some(b) => dist_to_box(pos, &b.min, &b.max),
                 None => dist_to_segment(pos, end_of(i), s.to),
             };
             best = best.min(d);
@@ -311,7 +311,7 @@ fn dist_to_box(p: [f64; 3], lo: &[f64; 3], hi: &[f64; 3]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::daemon::bounds::{check_from, Start};
+    use crate::daemon::bounds::{check_from, start_from_setup};
 
     fn geometry(text: &str, wcs: [f64; 3], done_before: u64) -> Arc<Geometry> {
         let lines: Vec<(u64, String)> = text
@@ -325,7 +325,7 @@ mod tests {
         // The tool at work zero.
         setup.mpos = wcs;
         let env = MachineEnvelope::from_grbl([200.0; 3], [0.0; 3]);
-        let mut start = Start::from_setup(&setup).unwrap();
+        let mut start = start_from_setup(&setup).unwrap();
         start.position = Some(setup.mpos);
         let checked = check_from(&lines, "a.nc", &env, None, &start).unwrap();
         Geometry::new(&checked, &setup, &env, done_before, done_before > 0)

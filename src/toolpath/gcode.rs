@@ -1,7 +1,10 @@
 //! Compact GRBL G-code: no spaces, modal G0/G1 and unchanged axes and feeds omitted, numbers
 //! on a decimal quantum (X/Y rounded to nearest, Z rounded up so rounding never lowers the
-//! tool), every line ≤ 79 bytes. And a reader for exactly this dialect, used to check the
-//! written program and by tests.
+//! tool), every line ≤ 79 bytes. And [`read_program`], the written program read back as GRBL
+//! reads it, to check and estimate what is handed out.
+
+use isomill_protocol::reader::{Reader, Start};
+use isomill_protocol::MotionMode;
 
 use super::motion::Step;
 
@@ -151,98 +154,43 @@ pub struct ReadError {
     pub why: String,
 }
 
-/// Reads a program in this module's dialect (G0 G1 G4 G17 G21 G90 G94, M0 M3 M5 M30, X Y Z F
-/// S P words, parenthesised comments) into steps with their 1-based line numbers. Axes not
-/// yet set are `NaN` in a step's target.
+/// Reads a program into steps with their 1-based line numbers, through the protocol
+/// crate's [`Reader`] (GRBL's parser and modal state) from a mill fresh out of reset. Axes not
+/// yet set are `NaN` in a step's target. Refused: lines over [`MAX_LINE`], what GRBL would
+/// refuse, feed moves without a feed, arcs and probes (a [`Step`] is straight).
 pub fn read_program(text: &str) -> Result<Vec<(usize, Step)>, ReadError> {
     let mut out = Vec::new();
-    let mut pos = [f64::NAN; 3];
-    let mut motion: Option<u8> = None;
-    let mut feed: Option<f64> = None;
+    let mut reader = Reader::new(Start::fresh());
     for (i, raw) in text.lines().enumerate() {
         let line = i + 1;
         let err = |why: String| ReadError { line, why };
         if raw.len() > MAX_LINE {
             return Err(err(format!("{} bytes, more than {MAX_LINE}", raw.len())));
         }
-        let mut code = String::new();
-        let mut depth = 0;
-        for c in raw.chars() {
-            match c {
-                '(' => depth += 1,
-                ')' if depth > 0 => depth -= 1,
-                _ if depth == 0 && !c.is_whitespace() => code.push(c.to_ascii_uppercase()),
-                _ => {}
-            }
+        let l = reader.read(line as u64, raw).map_err(|e| err(e.to_string()))?;
+        if let Some(p) = l.dwell {
+            out.push((line, Step::Dwell(p.ok_or_else(|| err("G4 without P".into()))?)));
         }
-        let mut words: Vec<(char, f64)> = Vec::new();
-        let b = code.as_bytes();
-        let mut k = 0;
-        while k < b.len() {
-            let letter = b[k] as char;
-            if !letter.is_ascii_alphabetic() {
-                return Err(err(format!("expected a letter at `{}`", &code[k..])));
-            }
-            let s = k + 1;
-            let mut e = s;
-            while e < b.len() && (b[e].is_ascii_digit() || b[e] == b'.' || b[e] == b'-') {
-                e += 1;
-            }
-            let v: f64 = code[s..e]
-                .parse()
-                .map_err(|_| err(format!("bad number after `{letter}`")))?;
-            words.push((letter, v));
-            k = e;
-        }
-        let mut target = pos;
-        let mut has_axis = false;
-        let mut dwell = false;
-        let mut p_word = None;
-        for &(l, v) in &words {
-            match l {
-                'G' => match v as i64 {
-                    0 => motion = Some(0),
-                    1 => motion = Some(1),
-                    4 => dwell = true,
-                    17 | 21 | 90 | 94 => {}
-                    _ => return Err(err(format!("unsupported G{v}"))),
-                },
-                'M' => match v as i64 {
-                    0 => out.push((line, Step::Pause)),
-                    3 | 5 | 30 => {}
-                    _ => return Err(err(format!("unsupported M{v}"))),
-                },
-                'X' | 'Y' | 'Z' => {
-                    let a = (l as u8 - b'X') as usize;
-                    target[a] = v;
-                    has_axis = true;
+        if let Some(m) = l.motion {
+            let feed = match m.mode {
+                MotionMode::Rapid => None,
+                MotionMode::Linear if reader.modal().feed_rate > 0.0 => {
+                    Some(reader.modal().feed_rate)
                 }
-                'F' => feed = Some(v),
-                'S' => {}
-                'P' => p_word = Some(v),
-                _ => return Err(err(format!("unsupported word `{l}`"))),
-            }
-        }
-        if dwell {
+                MotionMode::Linear => return Err(err("G1 without a feed".into())),
+                other => return Err(err(format!("{} is not a straight move", other.gcode()))),
+            };
+            // Offsets are zero from a fresh start: machine = work coordinates.
             out.push((
                 line,
-                Step::Dwell(p_word.ok_or_else(|| err("G4 without P".into()))?),
+                Step::Line {
+                    to: reader.position(),
+                    feed,
+                },
             ));
         }
-        if has_axis {
-            let step = match motion {
-                Some(0) => Step::Line {
-                    to: target,
-                    feed: None,
-                },
-                Some(_) => Step::Line {
-                    to: target,
-                    feed: Some(feed.ok_or_else(|| err("G1 without a feed".into()))?),
-                },
-                None => return Err(err("axis words without G0/G1".into())),
-            };
-            out.push((line, step));
-            pos = target;
+        if l.pause {
+            out.push((line, Step::Pause));
         }
     }
     Ok(out)

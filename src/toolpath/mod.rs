@@ -82,7 +82,7 @@ pub enum ToolpathError {
         depthmap: (usize, usize),
     },
     #[error("stock: {0}")]
-    Stock(String),
+    Stock(#[from] isomill_protocol::AabbError),
     #[error("setting: {0}")]
     Setting(String),
     #[error(transparent)]
@@ -254,11 +254,8 @@ impl Program {
     }
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Bounds {
-    pub min: [f64; 3],
-    pub max: [f64; 3],
-}
+/// The extent of a program's end points, mm.
+pub type Bounds = isomill_protocol::Aabb;
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct FileSummary {
@@ -266,6 +263,7 @@ pub struct FileSummary {
     pub lines: usize,
     pub bytes: usize,
     pub estimated_seconds: f64,
+    #[serde(serialize_with = "placement::serialize_box")]
     pub bounds: Bounds,
 }
 
@@ -298,11 +296,13 @@ pub struct Budget {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Summary {
     pub placement: Placement,
+    #[serde(serialize_with = "placement::serialize_box")]
     pub stock: Stock,
     pub files: Vec<FileSummary>,
     pub lines: usize,
     pub bytes: usize,
     pub estimated_seconds: f64,
+    #[serde(serialize_with = "placement::serialize_box")]
     pub bounds: Bounds,
     /// Largest predicted scallop over the finishing passes (slopes up to the cap), mm.
     pub predicted_scallop: f64,

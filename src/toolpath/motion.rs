@@ -9,46 +9,17 @@
 //! (not used by the planner), overrides.
 
 use isomill_protocol::motion::{trapezoid_time, Limits, Lookahead, PLANNER_BLOCKS};
+use isomill_protocol::Aabb;
 use serde::Serialize;
 
-/// Where the tool may go, in work coordinates (mm).
-///
-/// GRBL's convention with homing to the positive end: machine coordinates run from
-/// `−$13x` (travel) up to 0 at home, and work = machine − WCO (the G54 offset).
-/// [`MachineEnvelope::from_grbl`] builds the envelope that way.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct MachineEnvelope {
-    pub min: [f64; 3],
-    pub max: [f64; 3],
-}
-
-impl MachineEnvelope {
-    /// From `$130…$132` and the work offset (machine position of the work origin, as in
-    /// GRBL's `WCO:`), for a machine homed at the positive end of every axis.
-    pub fn from_grbl(max_travel: [f64; 3], wco: [f64; 3]) -> MachineEnvelope {
-        let mut e = MachineEnvelope {
-            min: [0.0; 3],
-            max: [0.0; 3],
-        };
-        for a in 0..3 {
-            e.min[a] = -max_travel[a] - wco[a];
-            e.max[a] = -wco[a];
-        }
-        e
-    }
-
-    /// No limit at all.
-    pub fn unlimited() -> MachineEnvelope {
-        MachineEnvelope {
-            min: [f64::NEG_INFINITY; 3],
-            max: [f64::INFINITY; 3],
-        }
-    }
-}
+/// Where the tool may go, in work coordinates (mm): GRBL's `−$13x … 0` less the work
+/// offset for a machine homed at the positive end ([`Aabb::from_grbl`]).
+pub type MachineEnvelope = Aabb;
 
 /// Machine limits for the run-time estimate and the bounds check.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Machine {
+    #[serde(serialize_with = "super::placement::serialize_box")]
     pub envelope: MachineEnvelope,
     /// `$110…$112`, mm/min (also the rapid rate).
     pub max_rate: [f64; 3],
@@ -273,12 +244,5 @@ mod tests {
                 "{name}: estimate {est:.5} s, simulator {sim:.5} s"
             );
         }
-    }
-
-    #[test]
-    fn grbl_envelope() {
-        let e = MachineEnvelope::from_grbl([200.0, 150.0, 80.0], [-150.0, -100.0, -60.0]);
-        assert_eq!(e.min, [-50.0, -50.0, -20.0]);
-        assert_eq!(e.max, [150.0, 100.0, 60.0]);
     }
 }

@@ -5,60 +5,19 @@
 
 use super::ToolpathError;
 use crate::depthmap::DepthMap;
+use isomill_protocol::Aabb;
 use serde::Serialize;
-use std::str::FromStr;
 
-/// The stock box in work coordinates, mm.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Stock {
-    pub min: [f64; 3],
-    pub max: [f64; 3],
-}
+/// The stock box in work coordinates, mm. Parsed from `X0,Y0,Z0:X1,Y1,Z1`.
+pub type Stock = Aabb;
 
-impl Stock {
-    pub fn new(min: [f64; 3], max: [f64; 3]) -> Result<Stock, ToolpathError> {
-        for a in 0..3 {
-            if !(min[a].is_finite() && max[a].is_finite() && min[a] < max[a]) {
-                return Err(ToolpathError::Stock(format!(
-                    "axis {}: need finite min < max, got {} … {}",
-                    AXES[a], min[a], max[a]
-                )));
-            }
-        }
-        Ok(Stock { min, max })
-    }
-
-    pub fn top(&self) -> f64 {
-        self.max[2]
-    }
-}
-
-pub(crate) const AXES: [char; 3] = ['X', 'Y', 'Z'];
-
-/// `X0,Y0,Z0:X1,Y1,Z1`.
-impl FromStr for Stock {
-    type Err = ToolpathError;
-
-    fn from_str(s: &str) -> Result<Stock, ToolpathError> {
-        let bad =
-            |why: &str| ToolpathError::Stock(format!("`{s}`: {why} (want X0,Y0,Z0:X1,Y1,Z1)"));
-        let (a, b) = s.split_once(':').ok_or_else(|| bad("no `:`"))?;
-        let triple = |t: &str| -> Result<[f64; 3], ToolpathError> {
-            let v: Vec<&str> = t.split(',').collect();
-            if v.len() != 3 {
-                return Err(bad("each corner needs 3 numbers"));
-            }
-            let mut out = [0.0; 3];
-            for (o, x) in out.iter_mut().zip(v) {
-                *o = x.trim().parse().map_err(|_| bad("not a number"))?;
-            }
-            Ok(out)
-        };
-        let (p, q) = (triple(a)?, triple(b)?);
-        let min = [p[0].min(q[0]), p[1].min(q[1]), p[2].min(q[2])];
-        let max = [p[0].max(q[0]), p[1].max(q[1]), p[2].max(q[2])];
-        Stock::new(min, max)
-    }
+/// Serialises a box as `{"min": [..], "max": [..]}` (the protocol crate has no serde).
+pub(crate) fn serialize_box<S: serde::Serializer>(b: &Aabb, s: S) -> Result<S::Ok, S::Error> {
+    use serde::ser::SerializeStruct;
+    let mut st = s.serialize_struct("Aabb", 2)?;
+    st.serialize_field("min", &b.min)?;
+    st.serialize_field("max", &b.max)?;
+    st.end()
 }
 
 /// Where the image's XY extent (pixel centres) goes on the stock.
@@ -374,18 +333,6 @@ mod tests {
             iso: 0.0,
             interpolant: String::new(),
             tolerance: 0.0,
-        }
-    }
-
-    #[test]
-    fn stock_parsing() {
-        let s: Stock = "0,0,-10:50,40,0".parse().unwrap();
-        assert_eq!((s.min, s.max), ([0.0, 0.0, -10.0], [50.0, 40.0, 0.0]));
-        let s: Stock = "50, 40, 0 : 0, 0, -10".parse().unwrap();
-        assert_eq!(s.min, [0.0, 0.0, -10.0]);
-        for bad in ["0,0,0", "0,0:1,1,1", "0,0,0:1,x,1", "0,0,0:1,1,0"] {
-            let e = bad.parse::<Stock>().unwrap_err();
-            assert!(matches!(e, ToolpathError::Stock(_)), "{bad}: {e}");
         }
     }
 

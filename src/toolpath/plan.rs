@@ -468,7 +468,7 @@ pub fn plan(dm: &DepthMap, s: &ToolpathSettings) -> Result<Program, ToolpathErro
     for (label, secs) in groups {
         let text = ctx.write(&label, &secs);
         let steps = read_program(&text)?;
-        check_bounds(&steps, &s.stock, &s.machine.envelope)?;
+        check_bounds(&text, &s.stock, &s.machine.envelope)?;
         let (plain, bounds) = resolved(&steps);
         let start = match plain.first() {
             Some(Step::Line { to, .. }) => *to,
