@@ -138,7 +138,13 @@ mod tests {
         let b: Aabb = "50, 40, 0 : 0, 0, -10".parse().unwrap();
         assert_eq!((b.min, b.max), ([0.0, 0.0, -10.0], [50.0, 40.0, 0.0]));
         assert_eq!(b.size(), [50.0, 40.0, 10.0]);
-        for bad in ["0,0,0", "0,0:1,1,1", "0,0,0:1,x,1", "0,0,0:1,1,0", "0,0,0:1,1,inf"] {
+        for bad in [
+            "0,0,0",
+            "0,0:1,1,1",
+            "0,0,0:1,x,1",
+            "0,0,0:1,1,0",
+            "0,0,0:1,1,inf",
+        ] {
             assert!(bad.parse::<Aabb>().is_err(), "{bad}");
         }
         let e = "0,0,0:1,1,0".parse::<Aabb>().unwrap_err().to_string();

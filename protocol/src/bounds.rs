@@ -39,7 +39,9 @@ pub enum Violation {
         limit: &'static str,
         bound: f64,
     },
-    #[error("line {line}: {what}: a sender cannot know where this moves, so it is not allowed in a job")]
+    #[error(
+        "line {line}: {what}: a sender cannot know where this moves, so it is not allowed in a job"
+    )]
     Unknown { line: u64, what: &'static str },
     #[error(
         "line {line}: the moves on {axis} span {span:.4} mm from where the program starts, \

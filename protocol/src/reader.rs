@@ -135,7 +135,9 @@ impl Reader {
     pub fn read(&mut self, line: u64, code: &str) -> Result<Line, ReadError> {
         let b = parse_block(code).map_err(ReadError::Parse)?;
         let g53 = match b.non_modal {
-            Some(NonModal::GoHome0 | NonModal::GoHome1) => return Err(ReadError::Unknown("G28/G30")),
+            Some(NonModal::GoHome0 | NonModal::GoHome1) => {
+                return Err(ReadError::Unknown("G28/G30"))
+            }
             Some(NonModal::SetCoordinateOffset) => return Err(ReadError::Unknown("G92")),
             Some(NonModal::SetCoordinateData) => return Err(ReadError::Unknown("G10")),
             Some(NonModal::AbsoluteOverride) => true,

@@ -28,9 +28,13 @@ impl Machine {
             Realtime::RapidOverrideQuarter => p.rapid_ovr = 25,
             Realtime::SpindleOverrideReset => self.spindle_ovr = 100,
             Realtime::SpindleOverridePlus10 => self.spindle_ovr = (self.spindle_ovr + 10).min(200),
-            Realtime::SpindleOverrideMinus10 => self.spindle_ovr = self.spindle_ovr.saturating_sub(10).max(10),
+            Realtime::SpindleOverrideMinus10 => {
+                self.spindle_ovr = self.spindle_ovr.saturating_sub(10).max(10)
+            }
             Realtime::SpindleOverridePlus1 => self.spindle_ovr = (self.spindle_ovr + 1).min(200),
-            Realtime::SpindleOverrideMinus1 => self.spindle_ovr = self.spindle_ovr.saturating_sub(1).max(10),
+            Realtime::SpindleOverrideMinus1 => {
+                self.spindle_ovr = self.spindle_ovr.saturating_sub(1).max(10)
+            }
             Realtime::SpindleStopToggle if self.state == State::Hold && self.hold_complete() => {
                 if self.spindle_stopped {
                     self.restore_spindle();
@@ -40,7 +44,9 @@ impl Machine {
                     self.counters.ovr = 0;
                 }
             }
-            Realtime::FloodToggle if matches!(self.state, State::Idle | State::Run | State::Hold) => {
+            Realtime::FloodToggle
+                if matches!(self.state, State::Idle | State::Run | State::Hold) =>
+            {
                 self.modal.coolant.flood = !self.modal.coolant.flood;
                 self.counters.ovr = 0;
             }

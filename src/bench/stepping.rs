@@ -3,7 +3,7 @@
 //!
 //! - *Same skipping*: [`Search::Fixed`] as the renderer runs it, sampling only inside cells
 //!   the rigorous bounds could not rule out. This is the fair comparison of the two searches.
-//! - *Paper's stepping*: the baseline as the paper describes it, fixed steps along the
+//! - *Paper's stepping*: the baseline as the paper describes it, fixed steps along the
 //!   whole clipped ray with no empty-space skipping ([`cast_fixed_unskipped`]). It is too slow
 //!   to run on every pixel, so both it and the exact search are timed on every 8th pixel in
 //!   each direction.

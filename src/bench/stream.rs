@@ -109,7 +109,7 @@ pub struct StreamPlan {
 }
 
 impl StreamPlan {
-    /// The two cases of issue 5, a few seconds of motion each.
+    /// The two reference cases, a few seconds of motion each.
     pub fn full() -> StreamPlan {
         StreamPlan {
             baud: 115_200,
@@ -124,7 +124,7 @@ impl StreamPlan {
                     max_rate: 5000.0,
                     accel: 500.0,
                 },
-                // The old `mill` branch's case: the same router at 0.2 mm segments, where
+                // The same router at 0.2 mm segments, where
                 // the planner rather than the link sets the pace.
                 Case {
                     name: "router-0.2mm".into(),

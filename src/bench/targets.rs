@@ -1,4 +1,4 @@
-//! The targets, checked against what the bench measured, and the printed summary.
+//! The performance targets, checked against what the bench measured, and the printed summary.
 //! A failed target is reported, never turned into an error: the figures are the result.
 //!
 //! The speed target ("the exact search reaches 1 µm at least 20× faster than `fixed:0.05`",

@@ -18,10 +18,10 @@ use crate::cutcheck::stream::{stream_in_memory, StreamError};
 use crate::cutcheck::CutTarget;
 use crate::depthmap::DepthMap;
 use crate::render::{render, Interpolant, RenderSettings, Search};
-use crate::toolpath::{bench_cl_surface, plan, Kernel, Stock, Tool, ToolShape, ToolpathSettings};
+use crate::toolpath::{bench_cl_surface, plan, Kernel, Tool, ToolShape, ToolpathSettings};
 use crate::volume::phantom::{build, PhantomKind, PhantomSpec};
 
-/// The target for a 1024² CL surface with a 6 mm ball at 0.1 mm on 2 cores, s.
+/// The target time for a 1024² CL surface with a 6 mm ball at 0.1 mm on 2 cores, s.
 pub const CL_TARGET_SECONDS: f64 = 0.2;
 
 #[derive(Debug, Error)]
@@ -87,38 +87,6 @@ impl ToolpathPlan {
     }
 }
 
-/// The pixels of `full` whose centres fall in the world XY window (axis-aligned frames).
-pub fn crop(full: &DepthMap, x: (f64, f64), y: (f64, f64)) -> Option<DepthMap> {
-    let inside = |c: usize, r: usize| {
-        let w = full.origin
-            + full.right * (c as f64 * full.pixel_size)
-            + full.down * (r as f64 * full.pixel_size);
-        (x.0..=x.1).contains(&w.x) && (y.0..=y.1).contains(&w.y)
-    };
-    let cols: Vec<usize> = (0..full.width)
-        .filter(|&c| (0..full.height).any(|r| inside(c, r)))
-        .collect();
-    let rows: Vec<usize> = (0..full.height)
-        .filter(|&r| (0..full.width).any(|c| inside(c, r)))
-        .collect();
-    let (&c0, &r0) = (cols.first()?, rows.first()?);
-    let (w, h) = (cols.len(), rows.len());
-    let mut dm = full.clone();
-    (dm.width, dm.height) = (w, h);
-    dm.origin = full.origin
-        + full.right * (c0 as f64 * full.pixel_size)
-        + full.down * (r0 as f64 * full.pixel_size);
-    dm.z.clear();
-    dm.normal.clear();
-    for r in r0..r0 + h {
-        for c in c0..c0 + w {
-            dm.z.push(full.z[full.index(c, r)]);
-            dm.normal.push(full.normal[full.index(c, r)]);
-        }
-    }
-    Some(dm)
-}
-
 /// The skull phantom seen down −z at `pixel` mm through a centred render just wide enough for
 /// the world window, cropped to it.
 pub fn skull_window(
@@ -139,7 +107,9 @@ pub fn skull_window(
     };
     let (full, stats) = render(&p.volume, &rs, None)?;
     let what = format!("x {x:?} y {y:?}");
-    let dm = crop(&full, x, y).ok_or_else(|| ToolpathBenchError::Window(what.clone()))?;
+    let dm = full
+        .crop(x, y)
+        .ok_or_else(|| ToolpathBenchError::Window(what.clone()))?;
     if dm.hits() != dm.width * dm.height {
         return Err(ToolpathBenchError::Window(what));
     }
@@ -147,24 +117,16 @@ pub fn skull_window(
 }
 
 /// Settings for a region: stock from its XY extent, 3 mm below the lowest point; a 3 mm ball.
-pub fn region_settings(dm: &DepthMap, refine: usize) -> ToolpathSettings {
-    let (lo, hi) =
-        dm.z.iter()
-            .filter(|z| z.is_finite())
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &z| {
-                (a.min(z as f64), b.max(z as f64))
-            });
-    let ex = (dm.width - 1) as f64 * dm.pixel_size;
-    let ey = (dm.height - 1) as f64 * dm.pixel_size;
-    let stock = Stock {
-        min: [0.0, 0.0, -(hi - lo) - 3.0],
-        max: [ex, ey, 0.0],
-    };
+pub fn region_settings(
+    dm: &DepthMap,
+    refine: usize,
+) -> Result<ToolpathSettings, crate::toolpath::ToolpathError> {
+    let stock = crate::toolpath::default_stock(dm)?;
     let mut tool = Tool::new(ToolShape::Ball { d: 3.0 });
     tool.flute_length = 25.0;
     let mut s = ToolpathSettings::new(stock, tool);
     s.refine = refine;
-    s
+    Ok(s)
 }
 
 /// The f32 kernel's stated margin and the excess over the exact f64 result it measured.
@@ -275,7 +237,10 @@ pub fn run(
     );
     let mut rows: Vec<Row> = Vec::new();
     for &sc in &p.scallops {
-        let mut s = region_settings(&dm, p.refine);
+        let mut s = region_settings(&dm, p.refine).map_err(|source| ToolpathBenchError::Plan {
+            scallop: sc,
+            source,
+        })?;
         s.tolerance = tolerance_for(sc);
         let t0 = Instant::now();
         let prog = plan(&dm, &s).map_err(|source| ToolpathBenchError::Plan {
@@ -284,10 +249,7 @@ pub fn run(
         })?;
         let plan_s = t0.elapsed().as_secs_f64();
         let mut m = isomill_sim::Machine::new(isomill_sim::MachineConfig {
-            stock: Some(isomill_sim::stock::StockBox {
-                min: s.stock.min,
-                max: s.stock.max,
-            }),
+            stock: Some(s.stock),
             cell: 0.05,
             tool: isomill_sim::tool::Tool::Ball { d: 3.0 },
             ..isomill_sim::MachineConfig::default()

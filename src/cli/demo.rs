@@ -1,6 +1,6 @@
 //! `isomill demo`: the main job on the built-in skull phantom, everything written to one
-//! directory. The job is a list of stages run in order over shared state, so later issues add
-//! stages (toolpath, simulated milling, verification) without touching the earlier ones.
+//! directory. The job is a list of stages run in order over shared state (render, toolpath,
+//! simulated milling, verification), each one touching only what it adds.
 //!
 //! The phantom: the skull at 0.8 mm isotropic voxels, scanner blur of 0.5 mm (sigma) and
 //! light seeded noise (10 HU, seed 7), so the demo shows a CT-like surface and is the same on

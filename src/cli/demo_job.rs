@@ -98,7 +98,8 @@ pub fn stage_toolpath(demo: &mut Demo) -> anyhow::Result<()> {
     rs.pixel_mm = Some(ROI_PIXEL_MM);
     rs.size = Some([side(ROI_X), side(ROI_Y)]);
     let (full, stats) = render(&p.volume, &rs, None).context("rendering the job's region")?;
-    let dm = crate::bench::toolpath::crop(&full, ROI_X, ROI_Y)
+    let dm = full
+        .crop(ROI_X, ROI_Y)
         .context("the job's window is outside the render")?;
     let mut s = job_settings(&dm)?;
     to_machine(&mut s, &MACHINE)?;
@@ -144,10 +145,7 @@ pub fn stage_cut(demo: &mut Demo) -> anyhow::Result<()> {
     let st = &job.settings.stock;
     let mut cfg = isomill_sim::SimConfig::new(demo.out.join("mill.pty"));
     cfg.time_scale = 0.0;
-    cfg.machine.stock = Some(isomill_sim::stock::StockBox {
-        min: st.min,
-        max: st.max,
-    });
+    cfg.machine.stock = Some(*st);
     cfg.machine.cell = CELL_MM;
     cfg.machine.tool = isomill_sim::tool::Tool::Ball {
         d: job.settings.tool.shape.diameter(),

@@ -217,18 +217,7 @@ fn parse_travel(s: &str) -> Result<[f64; 3], String> {
 /// The default stock: the image's XY extent from the origin, top at 0, the surface's depth
 /// range plus 3 mm deep.
 pub fn default_stock(dm: &DepthMap) -> anyhow::Result<Stock> {
-    let (lo, hi) =
-        dm.z.iter()
-            .filter(|z| z.is_finite())
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &z| {
-                (a.min(z as f64), b.max(z as f64))
-            });
-    if !lo.is_finite() {
-        bail!("depth-map has no hit: every ray missed, nothing to cut");
-    }
-    let ex = (dm.width.max(2) - 1) as f64 * dm.pixel_size;
-    let ey = (dm.height.max(2) - 1) as f64 * dm.pixel_size;
-    Ok(Stock::new([0.0, 0.0, -(hi - lo) - 3.0], [ex, ey, 0.0])?)
+    Ok(crate::toolpath::default_stock(dm)?)
 }
 
 /// The tolerance and simplification share that give scallop target `scallop`: with a given

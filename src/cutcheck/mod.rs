@@ -191,23 +191,9 @@ fn reach_mask(hg: &HeightGrid, s: &ToolpathSettings, tol: f64) -> Vec<bool> {
 mod tests {
     use super::*;
     use crate::toolpath::{Stock, Tool};
-    use glam::DVec3;
 
     fn dm(w: usize, h: usize, z: impl Fn(usize, usize) -> f32) -> DepthMap {
-        DepthMap {
-            width: w,
-            height: h,
-            z: (0..w * h).map(|i| z(i % w, i / w)).collect(),
-            normal: vec![[0.0, 0.0, 1.0]; w * h],
-            pixel_size: 0.25,
-            origin: DVec3::ZERO,
-            right: DVec3::X,
-            down: DVec3::NEG_Y,
-            view: DVec3::NEG_Z,
-            iso: 0.5,
-            interpolant: "test".into(),
-            tolerance: 1e-4,
-        }
+        DepthMap::looking_down(w, h, 0.25, z)
     }
 
     #[test]

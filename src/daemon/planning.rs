@@ -52,7 +52,10 @@ pub fn stock_box(p: &PlacementSpec, m: &MachineSettings) -> Result<Stock, Toolpa
     let top = -m.safe_z_mm;
     let g = p.margin_mm;
     // `0.0 - g`, not `-g`: no margin must not print as `-0` in the program's header.
-    Ok(Stock::new([-sx + g, -sy + g, top - sz], [0.0 - g, 0.0 - g, top])?)
+    Ok(Stock::new(
+        [-sx + g, -sy + g, top - sz],
+        [0.0 - g, 0.0 - g, top],
+    )?)
 }
 
 /// The planner's settings for a job.

@@ -45,6 +45,7 @@
 //! the file, the attribute or channel, and the pixel named. Writing applies the same checks,
 //! so isomill never writes a file it would refuse to read.
 
+mod crop;
 mod file;
 
 use std::path::{Path, PathBuf};
@@ -160,6 +161,33 @@ impl DepthMap {
     /// Number of pixels whose ray hit the surface.
     pub fn hits(&self) -> usize {
         self.z.iter().filter(|z| z.is_finite()).count()
+    }
+
+    /// A synthetic map seen straight down −z from a frame at the world origin (X along rows,
+    /// Y up the image), depth `z(c, r)` per pixel and normals up: the fixture of tests and
+    /// benchmarks. No frame metadata beyond a name (`synthetic`).
+    pub fn looking_down(
+        width: usize,
+        height: usize,
+        pixel_size: f64,
+        z: impl Fn(usize, usize) -> f32,
+    ) -> DepthMap {
+        DepthMap {
+            width,
+            height,
+            z: (0..width * height)
+                .map(|i| z(i % width, i / width))
+                .collect(),
+            normal: vec![[0.0, 0.0, 1.0]; width * height],
+            pixel_size,
+            origin: DVec3::ZERO,
+            right: DVec3::X,
+            down: DVec3::NEG_Y,
+            view: DVec3::NEG_Z,
+            iso: 0.5,
+            interpolant: "synthetic".into(),
+            tolerance: 1e-4,
+        }
     }
 
     /// Writes the map as OpenEXR (module doc), atomically: on any error `path` is untouched

@@ -167,9 +167,14 @@ pub fn read_program(text: &str) -> Result<Vec<(usize, Step)>, ReadError> {
         if raw.len() > MAX_LINE {
             return Err(err(format!("{} bytes, more than {MAX_LINE}", raw.len())));
         }
-        let l = reader.read(line as u64, raw).map_err(|e| err(e.to_string()))?;
+        let l = reader
+            .read(line as u64, raw)
+            .map_err(|e| err(e.to_string()))?;
         if let Some(p) = l.dwell {
-            out.push((line, Step::Dwell(p.ok_or_else(|| err("G4 without P".into()))?)));
+            out.push((
+                line,
+                Step::Dwell(p.ok_or_else(|| err("G4 without P".into()))?),
+            ));
         }
         if let Some(m) = l.motion {
             let feed = match m.mode {

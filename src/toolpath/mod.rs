@@ -57,7 +57,9 @@ mod program;
 pub use bench::{bench_cl_surface, BenchReport};
 pub use cls::Kernel;
 pub use motion::{Machine, MachineEnvelope, Step};
-pub use placement::{Anchor, HeightGrid, Mask, Miss, Placement, PlacementMode, Stock};
+pub use placement::{
+    default_stock, stock_under, Anchor, HeightGrid, Mask, Miss, Placement, PlacementMode, Stock,
+};
 pub use plan::{plan, target_surface};
 pub use raster::Axis;
 pub use rough::RoughSettings;

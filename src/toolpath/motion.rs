@@ -209,7 +209,7 @@ mod tests {
     fn estimate_matches_the_simulated_mill() {
         let mixed = "G21G90G94\nG0X-10Y-10Z-2\nG1X-30F1200\nG1X-30Y-25Z-4\nG1X-10Y-10\n\
                      G4P0.25\nG1X-12Y-10.5F600\nG1X-10Y-10\nG0Z-1\nG0X-40Y-2\nG1Z-6F300\n";
-        // The old example's raster: rapids before every axis is set, spaces in lines.
+        // A raster with rapids before every axis is set and spaces in its lines.
         let mut spaced = String::from("G21 G90 G94\nG0 Z-1\nG0 X-40 Y-40\nG1 Z-2 F3000\n");
         for row in 0..3 {
             let y = -40.0 + row as f64 * 0.5;

@@ -20,6 +20,28 @@ pub(crate) fn serialize_box<S: serde::Serializer>(b: &Aabb, s: S) -> Result<S::O
     st.end()
 }
 
+/// A stock under `dm` as planned by default: the XY extent of its pixel centres from the
+/// origin, top at Z 0, `depth` mm deep.
+pub fn stock_under(dm: &DepthMap, depth: f64) -> Result<Stock, ToolpathError> {
+    let ex = (dm.width.max(2) - 1) as f64 * dm.pixel_size;
+    let ey = (dm.height.max(2) - 1) as f64 * dm.pixel_size;
+    Ok(Stock::new([0.0, 0.0, -depth], [ex, ey, 0.0])?)
+}
+
+/// The default stock: [`stock_under`] as deep as the surface's depth range plus 3 mm.
+pub fn default_stock(dm: &DepthMap) -> Result<Stock, ToolpathError> {
+    let (lo, hi) =
+        dm.z.iter()
+            .filter(|z| z.is_finite())
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &z| {
+                (a.min(z as f64), b.max(z as f64))
+            });
+    if !lo.is_finite() {
+        return Err(ToolpathError::AllMiss);
+    }
+    stock_under(dm, hi - lo + 3.0)
+}
+
 /// Where the image's XY extent (pixel centres) goes on the stock.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 pub enum Anchor {
@@ -317,23 +339,9 @@ pub fn height_grid(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use glam::DVec3;
 
     fn dm() -> DepthMap {
-        DepthMap {
-            width: 11,
-            height: 6,
-            z: (0..66).map(|i| 2.0 + (i % 11) as f32 * 0.1).collect(),
-            normal: vec![[0.0; 3]; 66],
-            pixel_size: 0.5,
-            origin: DVec3::ZERO,
-            right: DVec3::X,
-            down: DVec3::NEG_Y,
-            view: DVec3::NEG_Z,
-            iso: 0.0,
-            interpolant: String::new(),
-            tolerance: 0.0,
-        }
+        DepthMap::looking_down(11, 6, 0.5, |c, _| 2.0 + c as f32 * 0.1)
     }
 
     #[test]

@@ -26,7 +26,6 @@ use isomill_sim::{Sim, SimConfig, SimHandle};
 use tokio::sync::{mpsc, watch, Semaphore};
 
 use super::common::ServedDaemon;
-use super::daemon_serial::PTY;
 
 /// The sim's height-field cell, mm: also the bound on the largest gouge.
 const CELL: f64 = 0.05;
@@ -72,15 +71,12 @@ fn sphere_job_rig(root: &Path, faults: &str) -> (Settings, SimHandle, ServedDaem
     let block = planning::stock_box(&placement, &s.machine).unwrap();
     let mut cfg = SimConfig::new(root.join("mill"));
     cfg.time_scale = 0.0;
-    cfg.machine.stock = Some(StockBox {
-        min: block.min,
-        max: block.max,
-    });
+    cfg.machine.stock = Some(block);
     cfg.machine.cell = CELL;
     cfg.machine.tool = "ball:3".parse().unwrap();
     cfg.machine.faults = faults.parse().unwrap();
     let sim = {
-        let _g = PTY.lock().unwrap_or_else(|e| e.into_inner());
+        let _g = super::common::pty_lock();
         Sim::spawn(cfg).unwrap().0
     };
     // The sim runs as fast as it can and may answer late on a busy machine: these tests are
@@ -476,7 +472,7 @@ fn demo_sim(dir: &Path, faults: &str) -> isomill_sim::SimHandle {
     cfg.machine.cell = 0.25;
     cfg.machine.tool = "ball:3".parse().unwrap();
     cfg.machine.faults = faults.parse().unwrap();
-    let _g = PTY.lock().unwrap_or_else(|e| e.into_inner());
+    let _g = super::common::pty_lock();
     Sim::spawn(cfg).unwrap().0
 }
 

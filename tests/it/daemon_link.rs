@@ -16,7 +16,6 @@ use isomill_sim::stock::StockBox;
 use isomill_sim::{Sim, SimConfig, SimHandle};
 
 use super::common::{follow, submit_gcode, ServedDaemon};
-use super::daemon_serial::PTY;
 
 fn sim_config(root: &Path, time_scale: f64) -> SimConfig {
     let mut cfg = SimConfig::new(root.join("mill"));
@@ -28,7 +27,7 @@ fn sim_config(root: &Path, time_scale: f64) -> SimConfig {
 }
 
 fn spawn_sim(cfg: SimConfig) -> SimHandle {
-    let _g = PTY.lock().unwrap();
+    let _g = super::common::pty_lock();
     Sim::spawn(cfg).unwrap().0
 }
 

@@ -19,7 +19,6 @@ use isomill_sim::{Sim, SimConfig, SimHandle};
 use serialport::{SerialPort, TTYPort};
 
 use super::common::ServedDaemon;
-use super::daemon_serial::PTY;
 
 /// The setup queries the daemon sends before every job: `$I`, `$$`, `$#`, `$G`.
 const SETUP_LINES: u64 = 4;
@@ -30,7 +29,7 @@ fn spawn_sim(dir: &Path) -> SimHandle {
     cfg.machine.stock = Some("-130,-80,-15:0,0,-5".parse::<StockBox>().unwrap());
     cfg.machine.cell = 0.5;
     cfg.machine.tool = "ball:3".parse().unwrap();
-    let _g = PTY.lock().unwrap();
+    let _g = super::common::pty_lock();
     Sim::spawn(cfg).unwrap().0
 }
 
@@ -242,7 +241,7 @@ fn scripted_grbl(options: &'static str) -> ScriptedGrbl {
 
 fn scripted_grbl_with(options: &'static str, stray: bool) -> ScriptedGrbl {
     let (mut master, slave) = {
-        let _g = PTY.lock().unwrap();
+        let _g = super::common::pty_lock();
         TTYPort::pair().unwrap()
     };
     let path = slave.name().unwrap();

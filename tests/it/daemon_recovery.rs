@@ -46,7 +46,7 @@ fn a_crash_right_after_the_failure_record_keeps_the_queue_stopped() {
         store.resume_queue().unwrap();
         assert_eq!(store.next_runnable(), Some(b));
         drop(store);
-        // Once the operator has looked, the old failure no longer stops the queue.
+        // Once the operator has looked, the old failure does not stop the queue.
         let (store, _) = Store::open(&data).unwrap();
         assert!(store.stopped().is_none(), "{:?}", store.stopped());
         assert_eq!(store.next_runnable(), Some(b));

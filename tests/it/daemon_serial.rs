@@ -18,9 +18,6 @@ use isomill::daemon::Daemon;
 use serialport::{SerialPort, TTYPort};
 use tokio::sync::watch;
 
-/// PTY creation is not safe from several threads at once.
-pub(crate) static PTY: Mutex<()> = Mutex::new(());
-
 struct FakeGrbl {
     stop: Arc<AtomicBool>,
     /// While set, `?` goes unanswered (a dead link, as far as the daemon can tell).
@@ -49,7 +46,7 @@ fn fake_grbl(error_at: Option<usize>) -> FakeGrbl {
 /// still answering `?`.
 fn fake_grbl_with(error_at: Option<usize>, first_ok_delay: Option<Duration>) -> FakeGrbl {
     let (mut master, slave) = {
-        let _g = PTY.lock().unwrap();
+        let _g = super::common::pty_lock();
         TTYPort::pair().unwrap()
     };
     let path = slave.name().unwrap();
@@ -213,7 +210,7 @@ fn run_job(root: &Path, grbl: &FakeGrbl, lines: usize) -> JobRecord {
 
 /// A resumed program's lead-in lines carry the resume point's number; status reports that
 /// arrive before the first `ok` must not report progress before that point (the journal
-/// refuses progress that goes back, which used to fail resumed jobs now and then).
+/// refuses progress that goes back, which would fail the resumed job).
 #[test]
 fn progress_of_a_resumed_program_starts_at_its_resume_point() {
     use isomill::daemon::link::{Program, StreamEvent};

@@ -16,7 +16,6 @@ use isomill_sim::stock::{HeightField, StockBox};
 use isomill_sim::{Sim, SimConfig, SimHandle};
 
 use super::common::ServedDaemon;
-use super::daemon_serial::PTY;
 
 pub(super) const CELL: f64 = 0.25;
 
@@ -34,7 +33,7 @@ fn spawn_sim_at(dir: &Path, faults: &str, time_scale: f64) -> SimHandle {
 }
 
 pub(super) fn spawn_sim_with(cfg: SimConfig) -> SimHandle {
-    let _g = PTY.lock().unwrap();
+    let _g = super::common::pty_lock();
     Sim::spawn(cfg).unwrap().0
 }
 
@@ -328,7 +327,7 @@ fn sigkill_mid_job_leaves_it_interrupted_with_its_progress() {
     cfg.machine.cell = CELL;
     cfg.machine.tool = "ball:3".parse().unwrap();
     let _sim = {
-        let _g = PTY.lock().unwrap();
+        let _g = super::common::pty_lock();
         Sim::spawn(cfg).unwrap().0
     };
     std::fs::create_dir_all(root.join("in")).unwrap();

@@ -3,25 +3,19 @@
 //! `isomill toolpath`.
 
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
 use std::time::Duration;
 
-use glam::DVec3;
 use isomill::cli::toolpath::{plan_file, ToolpathArgs};
 use isomill::cutcheck::stream::{stream_in_memory, stream_port};
 use isomill::cutcheck::CutTarget;
 use isomill::depthmap::DepthMap;
 use isomill::render::{render, Interpolant, RenderSettings, Search};
 use isomill::toolpath::{
-    plan, Anchor, Direction, Miss, Stock, Tool, ToolChange, ToolShape, ToolpathError,
-    ToolpathSettings,
+    default_stock, plan, Anchor, Direction, Miss, Stock, Tool, ToolChange, ToolShape,
+    ToolpathError, ToolpathSettings,
 };
 use isomill::volume::phantom::{build, PhantomKind, PhantomSpec};
-use isomill_sim::stock::StockBox;
 use isomill_sim::{Machine, MachineConfig, Sim, SimConfig};
-
-/// One pseudo-terminal test at a time (the sim publishes a link and resets on open).
-static PTY: Mutex<()> = Mutex::new(());
 
 /// The simulator's height-field cell, mm: also the bound on the largest gouge.
 const CELL: f64 = 0.05;
@@ -49,7 +43,7 @@ fn skull_window(pixel: f64, x: (f64, f64), y: (f64, f64)) -> DepthMap {
         ..RenderSettings::default()
     };
     let (full, _) = render(&p.volume, &settings, None).unwrap();
-    let dm = isomill::bench::toolpath::crop(&full, x, y).expect("the window lies in the render");
+    let dm = full.crop(x, y).expect("the window lies in the render");
     assert_eq!(dm.hits(), dm.width * dm.height, "the window is all skull");
     dm
 }
@@ -62,30 +56,19 @@ fn skull_top() -> DepthMap {
 }
 
 fn stock_under(dm: &DepthMap) -> Stock {
-    let (lo, hi) =
-        dm.z.iter()
-            .filter(|z| z.is_finite())
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &z| {
-                (a.min(z as f64), b.max(z as f64))
-            });
-    let ex = (dm.width - 1) as f64 * dm.pixel_size;
-    let ey = (dm.height - 1) as f64 * dm.pixel_size;
-    Stock::new([0.0, 0.0, -(hi - lo) - 3.0], [ex, ey, 0.0]).unwrap()
+    default_stock(dm).unwrap()
 }
 
 fn sim_config(st: &Stock, tool: &str) -> MachineConfig {
     MachineConfig {
-        stock: Some(StockBox {
-            min: st.min,
-            max: st.max,
-        }),
+        stock: Some(*st),
         cell: CELL,
         tool: tool.parse().unwrap(),
         ..MachineConfig::default()
     }
 }
 
-/// The check: 3 mm ball, 0.02 mm scallop target, on the skull's top.
+/// The acceptance check: 3 mm ball, 0.02 mm scallop target, on the skull's top.
 #[test]
 fn skull_top_cut_matches_its_depth_map() {
     let dm = skull_top();
@@ -168,33 +151,17 @@ fn skull_top_cut_matches_its_depth_map() {
 /// A dome as a depth-map (depth grows away from the centre).
 fn dome(w: usize, ps: f64, radius: f64) -> DepthMap {
     let c = (w - 1) as f64 * ps / 2.0;
-    let z = (0..w * w)
-        .map(|i| {
-            let (x, y) = ((i % w) as f64 * ps - c, (i / w) as f64 * ps - c);
-            let r2 = x * x + y * y;
-            (radius - (radius * radius - r2.min(radius * radius)).sqrt()) as f32
-        })
-        .collect();
-    DepthMap {
-        width: w,
-        height: w,
-        z,
-        normal: vec![[0.0, 0.0, 1.0]; w * w],
-        pixel_size: ps,
-        origin: DVec3::ZERO,
-        right: DVec3::X,
-        down: DVec3::NEG_Y,
-        view: DVec3::NEG_Z,
-        iso: 0.5,
-        interpolant: "test".into(),
-        tolerance: 1e-4,
-    }
+    DepthMap::looking_down(w, w, ps, |i, j| {
+        let (x, y) = (i as f64 * ps - c, j as f64 * ps - c);
+        let r2 = x * x + y * y;
+        (radius - (radius * radius - r2.min(radius * radius)).sqrt()) as f32
+    })
 }
 
 /// The full wire path: G-code over the sim's pseudo-terminal.
 #[test]
 fn dome_cut_over_the_pty_matches() {
-    let _g = PTY.lock().unwrap_or_else(|e| e.into_inner());
+    let _g = super::common::pty_lock();
     let dm = dome(41, 0.25, 30.0);
     let st = stock_under(&dm);
     let mut s = ToolpathSettings::new(st, Tool::new(ToolShape::Ball { d: 3.0 }));

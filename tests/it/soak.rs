@@ -29,8 +29,6 @@ use isomill_sim::{Sim, SimConfig, SimHandle};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 
-use super::daemon_serial::PTY;
-
 const CELL: f64 = 0.25;
 
 fn env_f64(name: &str, default: f64) -> f64 {
@@ -50,7 +48,7 @@ fn spawn_sim(root: &Path, time_scale: f64, faults: &str) -> SimHandle {
     cfg.machine.cell = CELL;
     cfg.machine.tool = "ball:3".parse().unwrap();
     cfg.machine.faults = faults.parse().unwrap();
-    let _g = PTY.lock().unwrap();
+    let _g = super::common::pty_lock();
     Sim::spawn(cfg).unwrap().0
 }
 

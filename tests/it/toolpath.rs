@@ -4,8 +4,8 @@
 use glam::DVec3;
 use isomill::depthmap::DepthMap;
 use isomill::toolpath::{
-    plan, Direction, MachineEnvelope, Mask, Miss, Program, RoughSettings, Step, Stepover, Stock,
-    Tool, ToolChange, ToolShape, ToolpathError, ToolpathSettings,
+    plan, stock_under, Direction, MachineEnvelope, Mask, Miss, Program, RoughSettings, Step,
+    Stepover, Stock, Tool, ToolChange, ToolShape, ToolpathError, ToolpathSettings,
 };
 use rand::{Rng, SeedableRng};
 
@@ -13,37 +13,6 @@ use rand::{Rng, SeedableRng};
 /// sums of a few f64 terms of size ~10 mm; 1e-7 is far above that error and far below any
 /// real gouge.
 const EPS: f64 = 1e-7;
-
-fn depthmap(w: usize, h: usize, ps: f64, z: impl Fn(usize, usize) -> f32) -> DepthMap {
-    let mut d = Vec::with_capacity(w * h);
-    for r in 0..h {
-        for c in 0..w {
-            d.push(z(c, r));
-        }
-    }
-    DepthMap {
-        width: w,
-        height: h,
-        z: d,
-        normal: vec![[0.0, 0.0, 1.0]; w * h],
-        pixel_size: ps,
-        origin: DVec3::ZERO,
-        right: DVec3::X,
-        down: DVec3::NEG_Y,
-        view: DVec3::NEG_Z,
-        iso: 0.5,
-        interpolant: "test".into(),
-        tolerance: 1e-4,
-    }
-}
-
-fn stock_for(dm: &DepthMap, depth: f64) -> Stock {
-    let (ex, ey) = (
-        (dm.width - 1) as f64 * dm.pixel_size,
-        (dm.height - 1) as f64 * dm.pixel_size,
-    );
-    Stock::new([0.0, 0.0, -depth], [ex, ey, 0.0]).unwrap()
-}
 
 /// The target surface rebuilt from the depth-map and the reported placement, independently of
 /// the library: hits at z0 − s·Z, misses at `miss`, bilinear between pixel centres, `miss`
@@ -196,7 +165,7 @@ fn assert_grbl_safe(p: &Program) {
 fn random_relief(seed: u64, w: usize, h: usize) -> DepthMap {
     let mut rng = rand_pcg::Pcg64::seed_from_u64(seed);
     let noise: Vec<f32> = (0..w * h).map(|_| rng.random_range(-0.3..0.3)).collect();
-    depthmap(w, h, 0.25, |c, r| {
+    DepthMap::looking_down(w, h, 0.25, |c, r| {
         2.0 + (c as f32 * 0.4).sin() * 0.8 + (r as f32 * 0.3).cos() * 0.5 + noise[r * w + c]
     })
 }
@@ -204,7 +173,10 @@ fn random_relief(seed: u64, w: usize, h: usize) -> DepthMap {
 #[test]
 fn random_surface_ball_zigzag_never_gouges() {
     let dm = random_relief(1, 28, 24);
-    let mut s = ToolpathSettings::new(stock_for(&dm, 8.0), Tool::new("ball:2".parse().unwrap()));
+    let mut s = ToolpathSettings::new(
+        stock_under(&dm, 8.0).unwrap(),
+        Tool::new("ball:2".parse().unwrap()),
+    );
     s.tolerance = 0.05;
     s.max_slope_deg = 45.0;
     let p = plan(&dm, &s).unwrap();
@@ -233,7 +205,7 @@ fn random_surface_ball_zigzag_never_gouges() {
 
 /// Walls, a spike, a hole and misses (floored): a flat tool, both raster directions.
 fn walls(w: usize, h: usize) -> DepthMap {
-    depthmap(w, h, 0.25, |c, r| {
+    DepthMap::looking_down(w, h, 0.25, |c, r| {
         if (c, r) == (w / 2, h / 2) {
             0.0 // spike up to the top
         } else if (c, r) == (w / 4, h / 3) {
@@ -255,7 +227,7 @@ fn walls_spikes_holes_flat_and_both_directions() {
     // at the walls' height: a flute longer than that.
     let mut tool = Tool::new("flat:1.5".parse().unwrap());
     tool.flute_length = 8.0;
-    let mut s = ToolpathSettings::new(stock_for(&dm, 10.0), tool);
+    let mut s = ToolpathSettings::new(stock_under(&dm, 10.0).unwrap(), tool);
     s.direction = Direction::Both { contact_deg: 40.0 };
     s.stepover = Stepover::Given(0.5);
     let p = plan(&dm, &s).unwrap();
@@ -272,7 +244,7 @@ fn walls_spikes_holes_flat_and_both_directions() {
 fn wide_bull_one_way_with_roughing_pause() {
     let dm = walls(26, 22);
     let mut s = ToolpathSettings::new(
-        stock_for(&dm, 10.0),
+        stock_under(&dm, 10.0).unwrap(),
         Tool::new("bull:3,0.5".parse().unwrap()),
     );
     s.zigzag = false;
@@ -308,7 +280,10 @@ fn wide_bull_one_way_with_roughing_pause() {
 #[test]
 fn separate_programs_and_estimates() {
     let dm = random_relief(4, 20, 18);
-    let mut s = ToolpathSettings::new(stock_for(&dm, 8.0), Tool::new("ball:1.5".parse().unwrap()));
+    let mut s = ToolpathSettings::new(
+        stock_under(&dm, 8.0).unwrap(),
+        Tool::new("ball:1.5".parse().unwrap()),
+    );
     s.tool_change = ToolChange::Separate;
     s.rough = Some(RoughSettings {
         tool: Tool::new("flat:2".parse().unwrap()),
@@ -352,7 +327,10 @@ fn separate_programs_and_estimates() {
 #[test]
 fn mask_and_kept_misses_are_not_cut() {
     let dm = walls(24, 20);
-    let mut s = ToolpathSettings::new(stock_for(&dm, 10.0), Tool::new("ball:1".parse().unwrap()));
+    let mut s = ToolpathSettings::new(
+        stock_under(&dm, 10.0).unwrap(),
+        Tool::new("ball:1".parse().unwrap()),
+    );
     s.tool.flute_length = 10.0;
     s.miss = Miss::Keep;
     let mut data = vec![true; 24 * 20];
@@ -387,7 +365,10 @@ fn mask_and_kept_misses_are_not_cut() {
 #[test]
 fn same_output_on_one_and_two_threads() {
     let dm = random_relief(9, 40, 30);
-    let s = ToolpathSettings::new(stock_for(&dm, 8.0), Tool::new("ball:2".parse().unwrap()));
+    let s = ToolpathSettings::new(
+        stock_under(&dm, 8.0).unwrap(),
+        Tool::new("ball:2".parse().unwrap()),
+    );
     let run = |n| {
         rayon::ThreadPoolBuilder::new()
             .num_threads(n)
@@ -401,7 +382,10 @@ fn same_output_on_one_and_two_threads() {
 #[test]
 fn refuses_paths_outside_travel_and_stock() {
     let dm = random_relief(2, 20, 16);
-    let mut s = ToolpathSettings::new(stock_for(&dm, 8.0), Tool::new("ball:2".parse().unwrap()));
+    let mut s = ToolpathSettings::new(
+        stock_under(&dm, 8.0).unwrap(),
+        Tool::new("ball:2".parse().unwrap()),
+    );
     s.machine.envelope = MachineEnvelope {
         min: [-100.0, -100.0, -100.0],
         max: [100.0, 100.0, 3.0],
@@ -446,13 +430,16 @@ fn refuses_paths_outside_travel_and_stock() {
 #[test]
 fn bad_input_gets_typed_errors() {
     let good = random_relief(3, 12, 10);
-    let s = ToolpathSettings::new(stock_for(&good, 8.0), Tool::new("ball:1".parse().unwrap()));
+    let s = ToolpathSettings::new(
+        stock_under(&good, 8.0).unwrap(),
+        Tool::new("ball:1".parse().unwrap()),
+    );
     let mut dm = good.clone();
     dm.width = 0;
     dm.height = 0;
     dm.z.clear();
     assert_eq!(plan(&dm, &s).unwrap_err(), ToolpathError::Empty);
-    let dm = depthmap(12, 10, 0.25, |_, _| f32::INFINITY);
+    let dm = DepthMap::looking_down(12, 10, 0.25, |_, _| f32::INFINITY);
     assert_eq!(plan(&dm, &s).unwrap_err(), ToolpathError::AllMiss);
     let mut dm = good.clone();
     dm.z[3 * 12 + 5] = f32::NAN;
@@ -496,7 +483,10 @@ fn bad_input_gets_typed_errors() {
 #[test]
 fn the_gouge_check_has_teeth() {
     let dm = random_relief(5, 16, 14);
-    let s = ToolpathSettings::new(stock_for(&dm, 8.0), Tool::new("ball:2".parse().unwrap()));
+    let s = ToolpathSettings::new(
+        stock_under(&dm, 8.0).unwrap(),
+        Tool::new("ball:2".parse().unwrap()),
+    );
     let mut p = plan(&dm, &s).unwrap();
     let t = target(&p, &dm, s.stock.min[2] + s.floor_margin);
     assert_no_gouge(&p, &t, &[(s.tool.shape, 0.0)], 0.1);
@@ -515,7 +505,10 @@ fn the_gouge_check_has_teeth() {
 #[test]
 fn same_tool_for_roughing_and_finishing_needs_no_stop() {
     let dm = random_relief(6, 18, 16);
-    let mut s = ToolpathSettings::new(stock_for(&dm, 8.0), Tool::new("ball:2".parse().unwrap()));
+    let mut s = ToolpathSettings::new(
+        stock_under(&dm, 8.0).unwrap(),
+        Tool::new("ball:2".parse().unwrap()),
+    );
     s.rough = Some(RoughSettings {
         tool: s.tool.clone(),
         stepdown: 1.0,
@@ -575,7 +568,10 @@ fn random_placements_scales_and_tools_never_gouge() {
 #[test]
 fn refined_grid_is_the_same_target_and_tighter() {
     let dm = random_relief(11, 20, 16);
-    let mut s = ToolpathSettings::new(stock_for(&dm, 8.0), Tool::new("ball:2".parse().unwrap()));
+    let mut s = ToolpathSettings::new(
+        stock_under(&dm, 8.0).unwrap(),
+        Tool::new("ball:2".parse().unwrap()),
+    );
     let coarse = plan(&dm, &s).unwrap();
     s.refine = 3;
     let fine = plan(&dm, &s).unwrap();
@@ -595,10 +591,13 @@ fn refined_grid_is_the_same_target_and_tighter() {
 #[test]
 fn tight_bound_cuts_closer_and_never_gouges() {
     // A smooth tilted wave at 0.1 mm pixels: the cell-max bound leaves slope·pixel extra.
-    let dm = depthmap(40, 34, 0.1, |c, r| {
+    let dm = DepthMap::looking_down(40, 34, 0.1, |c, r| {
         3.0 + 0.04 * c as f32 + 0.3 * ((c as f32 * 0.15).sin() + (r as f32 * 0.2).cos())
     });
-    let mut s = ToolpathSettings::new(stock_for(&dm, 8.0), Tool::new("ball:2".parse().unwrap()));
+    let mut s = ToolpathSettings::new(
+        stock_under(&dm, 8.0).unwrap(),
+        Tool::new("ball:2".parse().unwrap()),
+    );
     s.tolerance = 0.01;
     // The tight grid is what finishes with the exact samples off.
     s.exact = false;
@@ -652,10 +651,13 @@ fn mean_clearance(p: &Program, t: &Target<'_>, tool: ToolShape, top: f64) -> f64
 #[test]
 fn exact_samples_cut_closest_and_never_gouge() {
     // The tilted wave of the tight-bound test, with the default (exact) finishing samples.
-    let dm = depthmap(40, 34, 0.1, |c, r| {
+    let dm = DepthMap::looking_down(40, 34, 0.1, |c, r| {
         3.0 + 0.04 * c as f32 + 0.3 * ((c as f32 * 0.15).sin() + (r as f32 * 0.2).cos())
     });
-    let mut s = ToolpathSettings::new(stock_for(&dm, 8.0), Tool::new("ball:2".parse().unwrap()));
+    let mut s = ToolpathSettings::new(
+        stock_under(&dm, 8.0).unwrap(),
+        Tool::new("ball:2".parse().unwrap()),
+    );
     s.tolerance = 0.01;
     assert!(s.exact && s.tight);
     let exact = plan(&dm, &s).unwrap();

@@ -1,7 +1,7 @@
 //! Slopes of the surface from depths alone ("z-buffer shading"): the algorithm of Fig. 10 and
 //! Appendix A of Carr, Gee, Prager and Dalton, "Quantitative visualisation of surfaces from
 //! volumetric data", case for case and in its order ([`axis_slope`], `--shading zbuffer`), and
-//! an earlier isomill variant kept for comparison ([`axis_slope_isomill`],
+//! isomill's own reading of the cases for comparison ([`axis_slope_isomill`],
 //! `--shading zbuffer-isomill`).
 //!
 //! # Angles

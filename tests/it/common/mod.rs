@@ -3,6 +3,16 @@
 
 use std::path::PathBuf;
 
+/// One pseudo-terminal test at a time: opening PTYs from several threads at once is not
+/// safe, and the sim publishes a link and resets on open.
+static PTY: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// Holds the pseudo-terminal lock for the test's scope (a test that panicked while holding
+/// it does not poison the rest).
+pub fn pty_lock() -> std::sync::MutexGuard<'static, ()> {
+    PTY.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 /// The repository's root (where fixtures live).
 pub fn repo_root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
