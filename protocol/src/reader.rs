@@ -15,7 +15,7 @@ use crate::aabb::Aabb;
 use crate::block::{AxisCommand, Block};
 use crate::codes::GrblError;
 use crate::modal::{Distance, ModalState, MotionMode, ProgramFlow};
-use crate::{parse_block, NonModal};
+use crate::{parse_block, preparse, NonModal};
 
 /// Why a line could not be read.
 #[derive(Debug, Clone, PartialEq, Error)]
@@ -91,9 +91,20 @@ pub struct Line {
     pub offset: [f64; 3],
 }
 
+/// How axis words are read.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Precision {
+    /// As GRBL reads them: 32-bit floats (what the mill runs).
+    Grbl,
+    /// The decimals as written, in f64: for a sender checking a program it wrote against its
+    /// own guarantees, below the f32 rounding the mill adds.
+    Written,
+}
+
 /// Reads a program line by line from a [`Start`].
 #[derive(Debug, Clone)]
 pub struct Reader {
+    precision: Precision,
     start: Start,
     modal: ModalState,
     pos: [f64; 3],
@@ -101,8 +112,14 @@ pub struct Reader {
 }
 
 impl Reader {
+    /// A reader of axis words as GRBL reads them.
     pub fn new(start: Start) -> Reader {
+        Reader::with_precision(start, Precision::Grbl)
+    }
+
+    pub fn with_precision(start: Start, precision: Precision) -> Reader {
         Reader {
+            precision,
             modal: start.modal,
             pos: start.position.unwrap_or([0.0; 3]),
             known: [start.position.is_some(); 3],
@@ -133,7 +150,10 @@ impl Reader {
     /// Reads the next line (`code` may hold comments and spaces). On an error the reader's
     /// state is unchanged.
     pub fn read(&mut self, line: u64, code: &str) -> Result<Line, ReadError> {
-        let b = parse_block(code).map_err(ReadError::Parse)?;
+        let mut b = parse_block(code).map_err(ReadError::Parse)?;
+        if self.precision == Precision::Written {
+            written_axes(code, &mut b);
+        }
         let g53 = match b.non_modal {
             Some(NonModal::GoHome0 | NonModal::GoHome1) => {
                 return Err(ReadError::Unknown("G28/G30"))
@@ -191,6 +211,28 @@ impl Reader {
     }
 }
 
+/// Replaces the block's X, Y and Z values by the decimals as written (the block parsed, so
+/// every word is a letter and a number).
+fn written_axes(code: &str, b: &mut Block) {
+    let text = preparse(code).text;
+    let bytes = text.as_bytes();
+    let mut k = 0;
+    while k < bytes.len() {
+        let letter = bytes[k];
+        let s = k + 1;
+        k = s;
+        while k < bytes.len() && !bytes[k].is_ascii_uppercase() {
+            k += 1;
+        }
+        if let (Some(a), Ok(v)) = (
+            b"XYZ".iter().position(|&c| c == letter),
+            text[s..k].parse::<f64>(),
+        ) {
+            b.xyz[a] = Some(v);
+        }
+    }
+}
+
 /// A box holding the whole circle of an arc in its plane, the end point's value on the
 /// third axis.
 fn arc_box(b: &Block, m: &ModalState, start: [f64; 3], end: [f64; 3], scale: f64) -> Aabb {
@@ -229,7 +271,7 @@ mod tests {
         r.read(2, "G90 G55 X1").unwrap();
         assert_eq!(r.known(), [true, false, false]);
         assert!((r.position()[0] - (25.4 - 100.0)).abs() < 1e-9);
-        r.read(3, "G53 G0 Z-3").unwrap();
+        r.read(3, "G21 G53 G0 Z-3").unwrap();
         assert_eq!(r.position()[2], -3.0);
         let l = r.read(4, "G4 P0.5 M0").unwrap();
         assert_eq!((l.dwell, l.pause, l.motion), (Some(Some(0.5)), true, None));
@@ -237,6 +279,18 @@ mod tests {
         assert!(matches!(r.read(6, "M6"), Err(ReadError::Parse(_))));
         // A refused line leaves the state alone.
         assert_eq!(r.modal().wcs, 1);
+    }
+
+    #[test]
+    fn written_precision_keeps_the_decimals() {
+        let mut grbl = Reader::new(Start::fresh());
+        let mut written = Reader::with_precision(Start::fresh(), Precision::Written);
+        for r in [&mut grbl, &mut written] {
+            r.read(1, "G0 X12.345 Y-0.001 (c) Z+3").unwrap();
+        }
+        assert_eq!(written.position(), [12.345, -0.001, 3.0]);
+        let x = grbl.position()[0];
+        assert!(x != 12.345 && (x - 12.345).abs() < 1e-5, "{x}");
     }
 
     #[test]

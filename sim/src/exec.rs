@@ -4,8 +4,9 @@
 use std::collections::VecDeque;
 
 use isomill_protocol::{
-    parse_jog, parse_preparsed, parse_system_line, system_gate, Action, FeedMode, HomeSlot, Motion,
-    Plane, ProgramFlow, RestoreKind, SystemCommand, SystemGate, ValidBlock, Validated,
+    parse_jog, parse_preparsed, parse_system_line, system_gate, Action, FeedMode, HomeSlot,
+    Message, Motion, ParamKind, Plane, ProgramFlow, RestoreKind, SystemCommand, SystemGate,
+    ValidBlock, Validated,
 };
 
 use crate::machine::{Machine, Pending, PendingMove, State, Step};
@@ -357,32 +358,28 @@ impl Machine {
                 }
             }
             SystemCommand::PrintParameters => {
-                for i in 0..6 {
-                    let l = format!(
-                        "[G{}:{}]",
-                        54 + i,
-                        report::coords(self.offsets.wcs[i], inches)
-                    );
+                let param = |kind, v| Message::Parameter {
+                    kind,
+                    values: report::in_units(v, inches),
+                };
+                let o = &self.offsets;
+                let mut lines: Vec<Message> = (0..6u8)
+                    .map(|i| param(ParamKind::Wcs(i), o.wcs[usize::from(i)]))
+                    .collect();
+                lines.push(param(ParamKind::G28, o.g28));
+                lines.push(param(ParamKind::G30, o.g30));
+                lines.push(param(ParamKind::G92, o.g92));
+                let tlo = report::in_units([0.0, 0.0, self.modal.tool_length_offset], inches);
+                lines.push(Message::ToolLengthOffset(tlo[2]));
+                let (pp, ok) = self.probe;
+                lines.push(Message::Probe {
+                    position: report::in_units(pp, inches),
+                    success: ok,
+                });
+                for m in &lines {
+                    let l = report::line(m, inches);
                     self.push_line(&l);
                 }
-                let l = format!("[G28:{}]", report::coords(self.offsets.g28, inches));
-                self.push_line(&l);
-                let l = format!("[G30:{}]", report::coords(self.offsets.g30, inches));
-                self.push_line(&l);
-                let l = format!("[G92:{}]", report::coords(self.offsets.g92, inches));
-                self.push_line(&l);
-                let k = if inches { 1.0 / 25.4 } else { 1.0 };
-                let l = format!(
-                    "[TLO:{}]",
-                    isomill_protocol::numfmt::format_coord(
-                        self.modal.tool_length_offset * k,
-                        inches
-                    )
-                );
-                self.push_line(&l);
-                let (pp, ok) = self.probe;
-                let l = format!("[PRB:{}:{}]", report::coords(pp, inches), u8::from(ok));
-                self.push_line(&l);
             }
             SystemCommand::PrintParserState => {
                 let l = self.modal.to_gc_report(None);

@@ -6,6 +6,7 @@ use std::collections::VecDeque;
 use crate::machine::{Machine, State};
 use crate::planner::MotionKind;
 use crate::report;
+use isomill_protocol::Message;
 
 /// A step of a line's execution that waits for the machine.
 #[derive(Debug, Clone, PartialEq)]
@@ -230,11 +231,11 @@ impl Machine {
                     }
                     let (pp, ok) = self.probe;
                     let inches = self.settings.report_inches();
-                    self.push_line(&format!(
-                        "[PRB:{}:{}]",
-                        report::coords(pp, inches),
-                        u8::from(ok)
-                    ));
+                    let probe = Message::Probe {
+                        position: report::in_units(pp, inches),
+                        success: ok,
+                    };
+                    self.push_line(&report::line(&probe, inches));
                 }
                 Act::Pause => {
                     self.state = State::Hold;

@@ -1,6 +1,8 @@
-//! Lines the mill prints: status reports, `$#`, messages, in GRBL 1.1h's exact form.
+//! Lines the mill prints, in GRBL 1.1h's exact form: the protocol crate's [`Message`]
+//! formatting, with the mill's report units and its status refresh counters.
 
-use isomill_protocol::numfmt::{format_coord, format_float, format_rate};
+use isomill_protocol::modal::MM_PER_INCH;
+use isomill_protocol::Message;
 
 /// Status reports carry `WCO:` every 10 (idle) or 30 (busy) reports and `Ov:` every 10 or
 /// 20, never in the same report (GRBL's refresh counters).
@@ -15,30 +17,20 @@ pub(crate) const WCO_BUSY: u8 = 30;
 pub(crate) const OVR_IDLE: u8 = 10;
 pub(crate) const OVR_BUSY: u8 = 20;
 
-/// Three coordinates in report units.
-pub fn coords(v: [f64; 3], inches: bool) -> String {
-    let k = if inches { 1.0 / 25.4 } else { 1.0 };
-    format!(
-        "{},{},{}",
-        format_coord(v[0] * k, inches),
-        format_coord(v[1] * k, inches),
-        format_coord(v[2] * k, inches)
-    )
+/// A line of the mill's in GRBL's form, coordinates given in mm and printed in the report
+/// units (the protocol crate's formatting).
+pub fn line(m: &Message, inches: bool) -> String {
+    m.to_line_units(inches)
 }
 
-/// A rate in report units.
-pub fn rate(v: f64, inches: bool) -> String {
-    format_rate(if inches { v / 25.4 } else { v }, inches)
-}
-
-/// An rpm value.
-pub fn rpm(v: f64) -> String {
-    format_float(v, 0)
+/// Three machine coordinates (mm) in report units.
+pub fn in_units(v: [f64; 3], inches: bool) -> [f64; 3] {
+    v.map(|x| if inches { x / MM_PER_INCH } else { x })
 }
 
 /// `[MSG:text]`
 pub fn msg(text: &str) -> String {
-    format!("[MSG:{text}]")
+    Message::Feedback(text.to_string()).to_line()
 }
 
 /// The power-up / reset banner, with GRBL's leading blank line.

@@ -3,7 +3,7 @@
 //! tool), every line ≤ 79 bytes. And [`read_program`], the written program read back as GRBL
 //! reads it, to check and estimate what is handed out.
 
-use isomill_protocol::reader::{Reader, Start};
+use isomill_protocol::reader::{Precision, Reader, Start};
 use isomill_protocol::MotionMode;
 
 use super::motion::Step;
@@ -155,12 +155,13 @@ pub struct ReadError {
 }
 
 /// Reads a program into steps with their 1-based line numbers, through the protocol
-/// crate's [`Reader`] (GRBL's parser and modal state) from a mill fresh out of reset. Axes not
+/// crate's [`Reader`] (GRBL's parser and modal state) from a mill fresh out of reset, axis
+/// values as written (the guarantees hold for the written decimals). Axes not
 /// yet set are `NaN` in a step's target. Refused: lines over [`MAX_LINE`], what GRBL would
 /// refuse, feed moves without a feed, arcs and probes (a [`Step`] is straight).
 pub fn read_program(text: &str) -> Result<Vec<(usize, Step)>, ReadError> {
     let mut out = Vec::new();
-    let mut reader = Reader::new(Start::fresh());
+    let mut reader = Reader::with_precision(Start::fresh(), Precision::Written);
     for (i, raw) in text.lines().enumerate() {
         let line = i + 1;
         let err = |why: String| ReadError { line, why };
