@@ -1,6 +1,6 @@
 //! The command line: argument types and dispatch. `anyhow` lives here, at the edge.
 //!
-//! Output to stdout goes through [`out!`] and [`outln!`], which hand a failed write back as
+//! Output to stdout goes through `out!` and `outln!`, which hand a failed write back as
 //! an error instead of panicking as `print!` does: a reader that goes away (`isomill jobs |
 //! head -1`) is normal, and `main` ends quietly on a broken pipe ([`is_broken_pipe`]).
 

@@ -23,7 +23,8 @@ pub struct ToolpathArgs {
     /// Finishing tool: flat:D, ball:D or bull:D,R (mm).
     #[arg(long, value_name = "SHAPE", value_parser = parse_shape)]
     pub tool: ToolShape,
-    /// Roughing first: SHAPE[,step=MM][,leave=MM][,stepover=MM] (defaults step 2, leave 0.3).
+    /// Roughing first: SHAPE,step=MM,leave=MM,stepover=MM, each after SHAPE optional (defaults
+    /// step 2, leave 0.3).
     #[arg(long, value_name = "SPEC", value_parser = parse_rough)]
     pub rough: Option<RoughSpec>,
     /// Scallop target, mm (sets the tolerance split; with --tolerance, the rest goes to

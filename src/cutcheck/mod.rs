@@ -1,6 +1,6 @@
 //! Checking a cut against the depth-map it was planned from, in machine coordinates.
 //!
-//! The **target** is the planner's own ([`toolpath::target_surface`]): bilinear between pixel
+//! The **target** is the planner's own ([`crate::toolpath::target_surface`]): bilinear between pixel
 //! centres, placed by the settings' placement. Only the rectangle spanned by the pixel centres
 //! is compared; beyond it (the depth-map does not say what the surface is) cells are ignored.
 //!

@@ -1,7 +1,7 @@
 //! The daemon's configuration file (`isomill.toml`), checked into a typed [`Settings`].
 //!
 //! Parsing is two steps on purpose: serde refuses unknown fields and wrong types (with the
-//! line), then [`validate`] checks meaning field by field, so every error names the file and
+//! line), then `validate` checks meaning field by field, so every error names the file and
 //! the dotted field it is about.
 //!
 //! ```toml

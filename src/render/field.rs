@@ -286,7 +286,7 @@ impl Field {
         v
     }
 
-    /// [`Field::axis_poly`] of the cell at index `cm` along the column, for the segment
+    /// `Field::axis_poly` of the cell at index `cm` along the column, for the segment
     /// `t = am + s·bm` along its axis: bit-identical, but each reduced plane is computed once
     /// per ray and reused by the next cells (a cell shares 3 of its 4 planes with the next).
     #[allow(clippy::needless_range_loop)]

@@ -145,7 +145,7 @@ pub fn sample_runs(l: &Lines<'_>, lines: &[(usize, Vec<Sample>)]) -> Vec<Vec<[f6
 
 /// Finishing samples along raster lines from the exact bounds of [`super::exact`]: a sample
 /// at every node at the point bound, then every move between consecutive samples checked with
-/// [`chord_excess`]; a move whose chord may dip below the CL surface by more than `lift` gets a
+/// [`super::exact::chord_excess`]; a move whose chord may dip below the CL surface by more than `lift` gets a
 /// midpoint sample (recursively, down to `1/2^max_depth` node), a smaller excess (or one left
 /// at the depth limit) lifts both ends of the move by it. Raising an end only raises the
 /// neighbouring move's chord, so every move stays clear.
