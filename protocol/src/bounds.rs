@@ -14,11 +14,13 @@ use thiserror::Error;
 
 use crate::aabb::Aabb;
 use crate::modal::MotionMode;
-use crate::reader::{ReadError, Reader, Start};
+use crate::reader::{Precision, ReadError, Reader, Start};
 
 const AXES: [char; 3] = ['X', 'Y', 'Z'];
 /// GRBL's words are f32: a value on a bound may read a few 1e-7 mm beyond it.
 pub const EPS: f64 = 1e-6;
+/// Slack for words read as written (f64): float rounding of the offsets' sums only.
+pub const EPS_WRITTEN: f64 = 1e-9;
 
 /// The first motion the check refuses.
 #[derive(Debug, Clone, PartialEq, Error)]
@@ -94,15 +96,32 @@ pub struct Checked {
 }
 
 /// Checks `lines` (file line number, code) from `start` against the travel `env` and the
-/// `stock`, both in machine coordinates. Lines GRBL would not parse are passed over (the
-/// caller's syntax check refuses them), the position unchanged.
+/// `stock`, both in machine coordinates, the words read as GRBL reads them. Lines GRBL would
+/// not parse are passed over (the caller's syntax check refuses them), the position
+/// unchanged.
 pub fn check<'a>(
     lines: impl IntoIterator<Item = (u64, &'a str)>,
     env: &Aabb,
     stock: Option<&Aabb>,
     start: &Start,
 ) -> Result<Checked, Violation> {
-    let mut reader = Reader::new(start.clone());
+    check_read(lines, env, stock, start, Precision::Grbl)
+}
+
+/// As [`check`], with the words read at `precision` ([`EPS`] of slack for GRBL's f32 words,
+/// [`EPS_WRITTEN`] for the decimals as written).
+pub fn check_read<'a>(
+    lines: impl IntoIterator<Item = (u64, &'a str)>,
+    env: &Aabb,
+    stock: Option<&Aabb>,
+    start: &Start,
+    precision: Precision,
+) -> Result<Checked, Violation> {
+    let eps = match precision {
+        Precision::Grbl => EPS,
+        Precision::Written => EPS_WRITTEN,
+    };
+    let mut reader = Reader::with_precision(start.clone(), precision);
     // On an axis whose position is unknown: the range of positions relative to the start.
     let mut rel = [(0.0f64, 0.0f64); 3];
     let mut out = Checked {
@@ -127,12 +146,12 @@ pub fn check<'a>(
                     for p in &points {
                         for (a, &v) in p.iter().enumerate() {
                             if known[a] {
-                                inside(n, a, v, offset[a], env, stock.filter(|_| cutting))?;
+                                inside(n, a, v, offset[a], eps, env, stock.filter(|_| cutting))?;
                                 continue;
                             }
                             rel[a] = (rel[a].0.min(v), rel[a].1.max(v));
                             let travel = env.max[a] - env.min[a];
-                            if rel[a].1 - rel[a].0 > travel + EPS {
+                            if rel[a].1 - rel[a].0 > travel + eps {
                                 return Err(Violation::Span {
                                     line: n,
                                     axis: AXES[a],
@@ -160,6 +179,7 @@ fn inside(
     a: usize,
     v: f64,
     offset: f64,
+    eps: f64,
     env: &Aabb,
     stock: Option<&Aabb>,
 ) -> Result<(), Violation> {
@@ -171,19 +191,44 @@ fn inside(
         limit,
         bound,
     };
-    if v < env.min[a] - EPS {
+    if v < env.min[a] - eps {
         return Err(outside("machine travel", env.min[a]));
     }
-    if v > env.max[a] + EPS {
+    if v > env.max[a] + eps {
         return Err(outside("machine travel", env.max[a]));
     }
     if let Some(s) = stock {
-        if v < s.min[a] - EPS {
+        if v < s.min[a] - eps {
             return Err(outside("stock", s.min[a]));
         }
-        if a < 2 && v > s.max[a] + EPS {
+        if a < 2 && v > s.max[a] + eps {
             return Err(outside("stock", s.max[a]));
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn slack_follows_the_precision_of_the_words() {
+        let env = Aabb::from_grbl([100.0; 3], [0.0; 3]);
+        let line = [(1, "G0 X0.0000005")];
+        check(line, &env, None, &Start::fresh()).unwrap();
+        let e = check_read(line, &env, None, &Start::fresh(), Precision::Written).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                Violation::Outside {
+                    line: 1,
+                    axis: 'X',
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        assert!(e.to_string().contains("machine travel"), "{e}");
+    }
 }
