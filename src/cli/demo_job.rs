@@ -24,7 +24,6 @@ use crate::cutcheck::CutTarget;
 use crate::daemon::config::MachineSettings;
 use crate::daemon::job::PlacementSpec;
 use crate::daemon::planning::stock_box;
-use crate::daemon::runner::envelope;
 use crate::depthmap::DepthMap;
 use crate::render::render;
 use crate::toolpath::{plan, Program, Stock, Tool, ToolShape, ToolpathSettings};
@@ -87,7 +86,7 @@ pub fn to_machine(s: &mut ToolpathSettings, m: &MachineSettings) -> anyhow::Resu
     };
     s.stock = stock_box(&placed, m)?;
     s.safe_z = Some(s.stock.top() + m.safe_z_mm);
-    s.machine.envelope = envelope(m);
+    s.machine.envelope = m.envelope();
     Ok(())
 }
 
@@ -99,7 +98,8 @@ pub fn stage_toolpath(demo: &mut Demo) -> anyhow::Result<()> {
     rs.pixel_mm = Some(ROI_PIXEL_MM);
     rs.size = Some([side(ROI_X), side(ROI_Y)]);
     let (full, stats) = render(&p.volume, &rs, None).context("rendering the job's region")?;
-    let dm = crate::bench::toolpath::crop(&full, ROI_X, ROI_Y)
+    let dm = full
+        .crop(ROI_X, ROI_Y)
         .context("the job's window is outside the render")?;
     let mut s = job_settings(&dm)?;
     to_machine(&mut s, &MACHINE)?;
@@ -145,10 +145,7 @@ pub fn stage_cut(demo: &mut Demo) -> anyhow::Result<()> {
     let st = &job.settings.stock;
     let mut cfg = isomill_sim::SimConfig::new(demo.out.join("mill.pty"));
     cfg.time_scale = 0.0;
-    cfg.machine.stock = Some(isomill_sim::stock::StockBox {
-        min: st.min,
-        max: st.max,
-    });
+    cfg.machine.stock = Some(*st);
     cfg.machine.cell = CELL_MM;
     cfg.machine.tool = isomill_sim::tool::Tool::Ball {
         d: job.settings.tool.shape.diameter(),

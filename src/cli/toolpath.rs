@@ -23,7 +23,8 @@ pub struct ToolpathArgs {
     /// Finishing tool: flat:D, ball:D or bull:D,R (mm).
     #[arg(long, value_name = "SHAPE", value_parser = parse_shape)]
     pub tool: ToolShape,
-    /// Roughing first: SHAPE[,step=MM][,leave=MM][,stepover=MM] (defaults step 2, leave 0.3).
+    /// Roughing first: SHAPE,step=MM,leave=MM,stepover=MM, each after SHAPE optional (defaults
+    /// step 2, leave 0.3).
     #[arg(long, value_name = "SPEC", value_parser = parse_rough)]
     pub rough: Option<RoughSpec>,
     /// Scallop target, mm (sets the tolerance split; with --tolerance, the rest goes to
@@ -164,7 +165,7 @@ fn parse_direction(s: &str) -> Result<Direction, String> {
 
 fn parse_stock(s: &str) -> Result<Stock, String> {
     s.parse()
-        .map_err(|e: crate::toolpath::ToolpathError| e.to_string())
+        .map_err(|e: isomill_protocol::AabbError| e.to_string())
 }
 
 fn parse_anchor(s: &str) -> Result<Anchor, String> {
@@ -217,18 +218,7 @@ fn parse_travel(s: &str) -> Result<[f64; 3], String> {
 /// The default stock: the image's XY extent from the origin, top at 0, the surface's depth
 /// range plus 3 mm deep.
 pub fn default_stock(dm: &DepthMap) -> anyhow::Result<Stock> {
-    let (lo, hi) =
-        dm.z.iter()
-            .filter(|z| z.is_finite())
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &z| {
-                (a.min(z as f64), b.max(z as f64))
-            });
-    if !lo.is_finite() {
-        bail!("depth-map has no hit: every ray missed, nothing to cut");
-    }
-    let ex = (dm.width.max(2) - 1) as f64 * dm.pixel_size;
-    let ey = (dm.height.max(2) - 1) as f64 * dm.pixel_size;
-    Ok(Stock::new([0.0, 0.0, -(hi - lo) - 3.0], [ex, ey, 0.0])?)
+    Ok(crate::toolpath::default_stock(dm)?)
 }
 
 /// The tolerance and simplification share that give scallop target `scallop`: with a given

@@ -1,7 +1,7 @@
 //! The daemon's configuration file (`isomill.toml`), checked into a typed [`Settings`].
 //!
 //! Parsing is two steps on purpose: serde refuses unknown fields and wrong types (with the
-//! line), then [`validate`] checks meaning field by field, so every error names the file and
+//! line), then `validate` checks meaning field by field, so every error names the file and
 //! the dotted field it is about.
 //!
 //! ```toml
@@ -122,6 +122,13 @@ pub struct MachineSettings {
     /// target beyond its travel before moving, the last guard against a line damaged on the
     /// wire.
     pub require_soft_limits: bool,
+}
+
+impl MachineSettings {
+    /// Where the tool may go: GRBL's `−$13x … 0`, with the work origin taken at machine zero.
+    pub fn envelope(&self) -> crate::toolpath::MachineEnvelope {
+        crate::toolpath::MachineEnvelope::from_grbl(self.travel_mm, [0.0; 3])
+    }
 }
 
 #[derive(Debug, Clone, PartialEq)]
