@@ -22,7 +22,7 @@ pub struct Field {
 }
 
 impl Field {
-    /// Builds the coefficient volume (prefiltered for the quasi-interpolating B-spline).
+    /// Builds the coefficient volume (prefiltered for `bspline-prefiltered`).
     /// Run inside the render's thread pool; the result does not depend on the thread count.
     pub fn new(volume: &Volume, kernel: Kernel) -> Field {
         let dims = volume.dims();
@@ -481,7 +481,7 @@ mod tests {
             0.02 * x * x * x - 0.1 * x * y + 0.03 * y * y * z + 0.01 * z * z * z - 0.2 * z + 1.0
         };
         let v = vol([12, 12, 12], p);
-        let f = Field::new(&v, Kernel::new(Interpolant::BSpline));
+        let f = Field::new(&v, Kernel::new(Interpolant::BSplinePrefiltered));
         // Away from the clamped edges (two voxels: prefilter reach plus kernel reach).
         for q in [[3.3, 4.7, 5.1], [6.0, 6.0, 6.0], [7.9, 3.2, 4.45]] {
             let pt = DVec3::from_array(q);
@@ -490,7 +490,7 @@ mod tests {
             assert!((got - want).abs() < 1e-4, "{q:?}: {got} vs {want}");
         }
         // The plain B-spline (no prefilter) does not: it smooths the cubic.
-        let g = Field::new(&v, Kernel::new(Interpolant::Bc { b: 1.0, c: 0.0 }));
+        let g = Field::new(&v, Kernel::new(Interpolant::BSpline));
         let pt = DVec3::new(6.0, 6.0, 6.0);
         assert!((g.value(pt) - p(6.0, 6.0, 6.0)).abs() > 1e-3);
     }
@@ -502,7 +502,7 @@ mod tests {
         let v = vol([7, 7, 7], |x, y, z| {
             ((x * 3.1 + y * 1.7 + z * 2.3).sin() * 1000.0).round()
         });
-        for ip in [Interpolant::BSpline, Interpolant::Bc { b: 1.0, c: 0.0 }] {
+        for ip in [Interpolant::BSplinePrefiltered, Interpolant::BSpline] {
             let f = Field::new(&v, Kernel::new(ip));
             let pd = f.pdims();
             for cell in [[0, 0, 0], [2, 3, 1], [5, 5, 5]] {
@@ -534,7 +534,7 @@ mod tests {
             let v = vol(dims, |x, y, z| {
                 ((x * 1.7 + y * 2.9 + z * 0.7).sin() * 500.0).round()
             });
-            let f = Field::new(&v, Kernel::new(Interpolant::BSpline));
+            let f = Field::new(&v, Kernel::new(Interpolant::BSplinePrefiltered));
             let g = |c: [isize; 3]| {
                 let cl = |a: usize| c[a].clamp(0, dims[a] as isize - 1) as usize;
                 v.get(cl(0), cl(1), cl(2)) as f64
@@ -590,6 +590,7 @@ mod tests {
         });
         for ip in [
             Interpolant::BSpline,
+            Interpolant::BSplinePrefiltered,
             Interpolant::CatmullRom,
             Interpolant::Mitchell,
             Interpolant::Bc { b: 0.5, c: 0.1 },
@@ -621,6 +622,7 @@ mod tests {
         });
         for ip in [
             Interpolant::BSpline,
+            Interpolant::BSplinePrefiltered,
             Interpolant::Mitchell,
             Interpolant::Trilinear,
         ] {
@@ -656,7 +658,11 @@ mod tests {
                 -1000.0
             }
         });
-        for ip in [Interpolant::BSpline, Interpolant::Trilinear] {
+        for ip in [
+            Interpolant::BSpline,
+            Interpolant::BSplinePrefiltered,
+            Interpolant::Trilinear,
+        ] {
             let f = Field::new(&v, Kernel::new(ip));
             let mut tighter = 0;
             for _ in 0..500 {
@@ -692,6 +698,7 @@ mod tests {
         });
         for ip in [
             Interpolant::BSpline,
+            Interpolant::BSplinePrefiltered,
             Interpolant::Trilinear,
             Interpolant::Mitchell,
         ] {

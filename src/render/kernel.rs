@@ -16,13 +16,19 @@
 //! Every column but the first sums to zero and the first to 6, so the weights form a
 //! partition of unity for any B, C, and the derivative weights sum to zero.
 //!
-//! The B-spline (B=1, C=0) is used as a *quasi-interpolant*: before the cubic B-spline is
-//! applied, each axis is prefiltered with the 3-tap `[−1/6, 4/3, −1/6]`, i.e.
-//! `c = s − δ²s/6`. For a cubic polynomial `p` the central second difference equals `p''`
-//! exactly, and the uniform cubic B-spline with coefficients `p − p''/6` reproduces `p`
-//! exactly; hence the prefiltered B-spline reproduces cubics and has 4th-order
-//! approximation, while keeping the B-spline's smoothness (C²) and non-negative weights.
-//! Without the prefilter (`bc:1,0`) the B-spline only reproduces linear functions and blurs.
+//! The default B-spline (B=1, C=0, `bspline`) is the one of Carr, Gee, Prager and Dalton,
+//! "Quantitative visualisation of surfaces from volumetric data" (Sec. 3): the voxel values
+//! themselves are its control points, so the spline does not pass through them, stays inside
+//! the convex hull of the 64 voxels of its support (weights non-negative, summing to one) and
+//! smooths partial-volume ripples. It reproduces linear functions only.
+//!
+//! `bspline-prefiltered` departs from the paper: each axis is prefiltered with the 3-tap
+//! `[−1/6, 4/3, −1/6]` first, i.e. `c = s − δ²s/6`. For a cubic polynomial `p` the central
+//! second difference equals `p''` exactly, and the uniform cubic B-spline with coefficients
+//! `p − p''/6` reproduces `p` exactly; hence the prefiltered B-spline reproduces cubics and has
+//! 4th-order approximation, while keeping the B-spline's smoothness (C²). Its coefficients can
+//! leave the data's range, so the convex-hull property holds on them, not on the voxels.
+//! `isomill bench render` charts both against the analytic surface.
 
 use crate::render::Interpolant;
 
@@ -77,7 +83,7 @@ impl Kernel {
                     ],
                     [0.0, 0.0, -6.0 * c * s, (b + 6.0 * c) * s],
                 ];
-                let prefilter = matches!(interpolant, Interpolant::BSpline);
+                let prefilter = matches!(interpolant, Interpolant::BSplinePrefiltered);
                 Kernel::from_matrix(m, prefilter, (0, 3))
             }
         }
@@ -221,6 +227,7 @@ mod tests {
         vec![
             Interpolant::Trilinear,
             Interpolant::BSpline,
+            Interpolant::BSplinePrefiltered,
             Interpolant::CatmullRom,
             Interpolant::Mitchell,
             Interpolant::Bc { b: 1.0, c: 0.0 },
@@ -295,6 +302,7 @@ mod tests {
     #[test]
     fn monotone_kernels() {
         assert!(Kernel::new(Interpolant::BSpline).monotone);
+        assert!(Kernel::new(Interpolant::BSplinePrefiltered).monotone);
         assert!(Kernel::new(Interpolant::Bc { b: 1.0, c: 0.0 }).monotone);
         assert!(Kernel::new(Interpolant::Trilinear).monotone);
         assert!(!Kernel::new(Interpolant::CatmullRom).monotone);
@@ -307,6 +315,19 @@ mod tests {
             );
             assert!(b[0] <= a[0] && b[1] <= a[1] && b[2] >= a[2] && b[3] >= a[3]);
         }
+    }
+
+    #[test]
+    fn only_the_prefiltered_bspline_prefilters() {
+        assert!(Kernel::new(Interpolant::BSplinePrefiltered).prefilter);
+        for ip in all().into_iter().filter(|&i| i != Interpolant::BSplinePrefiltered) {
+            assert!(!Kernel::new(ip).prefilter, "{ip}");
+        }
+        // The paper's B-spline is bc:1,0 exactly.
+        assert_eq!(
+            Kernel::new(Interpolant::BSpline),
+            Kernel::new(Interpolant::Bc { b: 1.0, c: 0.0 })
+        );
     }
 
     #[test]

@@ -4,7 +4,7 @@
 //! tiles with rayon lives apart, and output is bit-identical for any thread count.
 //!
 //! - [`kernel`]: the BC-spline weights in matrix form (and tri-linear), analytic derivative
-//!   weights, the quasi-interpolation prefilter of the default B-spline.
+//!   weights, the optional cubic-reproducing prefilter (`bspline-prefiltered`).
 //! - [`field`]: the padded coefficient volume (built once per render) and the tensor-product
 //!   evaluation: value, gradient, and the exact degree-9 polynomial along a ray in a cell.
 //! - [`skip`]: rigorous per-cell upper bounds, gathered into bricks of 4³, 16³ and 64³
@@ -49,8 +49,14 @@ use crate::volume::Volume;
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Interpolant {
     Trilinear,
-    /// Cubic B-spline (B=1, C=0) used as a quasi-interpolant: the default.
+    /// The cubic B-spline (B=1, C=0) with the voxel values as its control points, as in
+    /// Carr, Gee, Prager and Dalton, "Quantitative visualisation of surfaces from volumetric
+    /// data": the default. It keeps the convex-hull property on the data and smooths
+    /// partial-volume ripples; it only reproduces linear functions.
     BSpline,
+    /// The cubic B-spline over samples prefiltered per axis with `[−1/6, 4/3, −1/6]`: it
+    /// reproduces cubics (sharper, 4th order) but its coefficients may leave the data's range.
+    BSplinePrefiltered,
     /// B=0, C=0.5.
     CatmullRom,
     /// B=1/3, C=1/3.
@@ -66,7 +72,7 @@ impl Interpolant {
     pub fn bc(self) -> Option<(f64, f64)> {
         match self {
             Interpolant::Trilinear => None,
-            Interpolant::BSpline => Some((1.0, 0.0)),
+            Interpolant::BSpline | Interpolant::BSplinePrefiltered => Some((1.0, 0.0)),
             Interpolant::CatmullRom => Some((0.0, 0.5)),
             Interpolant::Mitchell => Some((1.0 / 3.0, 1.0 / 3.0)),
             Interpolant::Bc { b, c } => Some((b, c)),
@@ -79,6 +85,7 @@ impl fmt::Display for Interpolant {
         match self {
             Interpolant::Trilinear => f.write_str("trilinear"),
             Interpolant::BSpline => f.write_str("bspline"),
+            Interpolant::BSplinePrefiltered => f.write_str("bspline-prefiltered"),
             Interpolant::CatmullRom => f.write_str("catmull-rom"),
             Interpolant::Mitchell => f.write_str("mitchell"),
             Interpolant::Bc { b, c } => write!(f, "bc:{b},{c}"),
@@ -92,11 +99,12 @@ impl FromStr for Interpolant {
         match s {
             "trilinear" => Ok(Interpolant::Trilinear),
             "bspline" => Ok(Interpolant::BSpline),
+            "bspline-prefiltered" => Ok(Interpolant::BSplinePrefiltered),
             "catmull-rom" => Ok(Interpolant::CatmullRom),
             "mitchell" => Ok(Interpolant::Mitchell),
             _ => {
                 let rest = s.strip_prefix("bc:").ok_or_else(|| {
-                    format!("unknown interpolant `{s}` (trilinear, bspline, catmull-rom, mitchell, bc:B,C)")
+                    format!("unknown interpolant `{s}` ({})", INTERPOLANT_NAMES)
                 })?;
                 let (b, c) = rest
                     .split_once(',')
@@ -116,6 +124,10 @@ impl FromStr for Interpolant {
         }
     }
 }
+
+/// The interpolant names the parser takes, for help and error texts.
+pub const INTERPOLANT_NAMES: &str =
+    "trilinear, bspline, bspline-prefiltered, catmull-rom, mitchell, bc:B,C";
 
 /// How the first crossing is searched inside a candidate interval.
 #[derive(Debug, Clone, Copy, PartialEq)]

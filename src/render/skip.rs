@@ -308,6 +308,7 @@ mod tests {
         let v = Volume::new(dims, [1.0; 3], [0.0; 3], data).unwrap();
         for ip in [
             Interpolant::BSpline,
+            Interpolant::BSplinePrefiltered,
             Interpolant::CatmullRom,
             Interpolant::Mitchell,
             Interpolant::Trilinear,
@@ -373,7 +374,11 @@ mod tests {
             })
             .collect();
         let v = Volume::new(dims, [1.0; 3], [0.0; 3], data).unwrap();
-        for ip in [Interpolant::BSpline, Interpolant::Trilinear] {
+        for ip in [
+            Interpolant::BSpline,
+            Interpolant::BSplinePrefiltered,
+            Interpolant::Trilinear,
+        ] {
             let f = Field::new(&v, Kernel::new(ip));
             for iso in [50.0, 0.1 + 1e-12, -3.0] {
                 for (z0, z1) in [(0, 8), (8, 16), (16, 18)] {

@@ -162,6 +162,7 @@ fn reference_table_of_weights() {
     // The named kernels are the same matrices as their (B, C).
     for (ip, b, c) in [
         (Interpolant::BSpline, 1.0, 0.0),
+        (Interpolant::BSplinePrefiltered, 1.0, 0.0),
         (Interpolant::CatmullRom, 0.0, 0.5),
         (Interpolant::Mitchell, 1.0 / 3.0, 1.0 / 3.0),
     ] {
@@ -169,14 +170,26 @@ fn reference_table_of_weights() {
     }
 }
 
-/// Worst depth error (mm, against the analytic sphere) and worst normal error (degrees) over
-/// the pixels whose ray meets the sphere at least 1 mm inside its silhouette.
+/// How far the paper's B-spline (control points = voxels) moves a sphere's iso-surface inwards
+/// at the point of outward normal `n`: evaluating the spline convolves the data with the cubic
+/// B-spline, whose variance is `s²/3` along an axis of spacing `s`. To second order a blur of
+/// covariance Σ moves a level set along its normal by `tr(Σ·H)/2`, with `H = (I − n nᵀ)/r` the
+/// Hessian of a sphere's signed distance: `(tr Σ − nᵀΣn) / 2r`.
+fn bspline_shrink(spacing: [f64; 3], r: f64, n: DVec3) -> f64 {
+    let var = DVec3::from_array(spacing.map(|s| s * s / 3.0));
+    (var.x + var.y + var.z - (n * n).dot(var)) / (2.0 * r)
+}
+
+/// Worst depth error (mm, against the analytic sphere of radius `r − shrink(n)` at the point of
+/// normal `n`) and worst normal error (degrees) over the pixels whose ray meets the sphere at
+/// least 1 mm inside its silhouette.
 fn sphere_errors(
     vol: &Volume,
     c: DVec3,
     r: f64,
     view: DVec3,
     ip: Interpolant,
+    shrink: impl Fn(DVec3) -> f64,
 ) -> (f64, f64, usize) {
     let mut s = settings(0.0, view);
     s.interpolant = ip;
@@ -195,9 +208,10 @@ fn sphere_errors(
             let hit = map
                 .world_hit(col, row)
                 .expect("a ray through the sphere hits");
-            worst = worst.max(((hit - c).length() - r).abs());
+            let radial = (hit - c).normalize();
+            worst = worst.max(((hit - c).length() - (r - shrink(radial))).abs());
             let n = DVec3::from_array(map.normal[map.index(col, row)].map(|v| v as f64));
-            worst_normal = worst_normal.max(n.angle_between((hit - c).normalize()).to_degrees());
+            worst_normal = worst_normal.max(n.angle_between(radial).to_degrees());
             checked += 1;
         }
     }
@@ -206,9 +220,12 @@ fn sphere_errors(
 
 /// A sphere of radius 11 mm on an anisotropic grid, against the analytic sphere.
 ///
-/// Smooth edge (tanh, 0.8 mm): the quasi-interpolating B-spline is 4th-order accurate on smooth
-/// data, so the depth error stays below 0.03 mm and the normals within 3° (measured: 0.014 mm,
-/// 1.6°); refinement adds at most tolerance/2 = 0.5 µm.
+/// Smooth edge (tanh, 0.8 mm): the prefiltered B-spline is 4th-order accurate on smooth data,
+/// so the depth error stays below 0.03 mm and the normals within 3° (measured: 0.014 mm, 1.6°);
+/// refinement adds at most tolerance/2 = 0.5 µm. The paper's B-spline smooths: against the
+/// sphere shrunk by [`bspline_shrink`] it meets the same bounds (measured: 0.014 mm, 1.5°);
+/// against the sphere itself its error is mostly that shrink (measured 0.037 mm), within the
+/// other cubics' bound.
 ///
 /// Partial-volume edge (4³ supersampled box filter): the edge is a ramp only one voxel wide
 /// sampled once per voxel, so aliasing moves the 50 % level by up to ~0.07 voxel whatever the
@@ -222,20 +239,141 @@ fn sphere_matches_analytic_truth() {
     let hard = sampled([41, 35, 36], spacing, [0.0; 3], 4, |p| {
         (p - c).length() <= r
     });
+    let none = |_: DVec3| 0.0;
+    let paper = |n: DVec3| bspline_shrink(spacing, r, n);
     for view in [DVec3::NEG_Z, DVec3::X, DVec3::new(0.4, -0.3, -0.8)] {
-        let (depth, normal, n) = sphere_errors(&soft, c, r, view, Interpolant::BSpline);
+        let pre = Interpolant::BSplinePrefiltered;
+        let (depth, normal, n) = sphere_errors(&soft, c, r, view, pre, none);
         assert!(n > 150, "{view}: only {n} pixels checked");
         assert!(depth < 0.03, "{view}: smooth depth error {depth} mm");
         assert!(normal < 3.0, "{view}: smooth normal error {normal} deg");
-        let (depth, _, _) = sphere_errors(&hard, c, r, view, Interpolant::BSpline);
+        let (depth, _, _) = sphere_errors(&hard, c, r, view, pre, none);
         assert!(depth < 0.1, "{view}: partial-volume depth error {depth} mm");
+        let bs = Interpolant::BSpline;
+        let (depth, normal, _) = sphere_errors(&soft, c, r, view, bs, paper);
+        assert!(depth < 0.03, "{view} bspline: depth {depth} mm from the shrunk sphere");
+        assert!(normal < 3.0, "{view} bspline: smooth normal error {normal} deg");
+        let (depth, _, _) = sphere_errors(&hard, c, r, view, bs, paper);
+        assert!(depth < 0.1, "{view} bspline: partial-volume depth error {depth} mm");
         for ip in [
+            Interpolant::BSpline,
             Interpolant::CatmullRom,
             Interpolant::Mitchell,
             Interpolant::Trilinear,
         ] {
-            let (depth, _, _) = sphere_errors(&soft, c, r, view, ip);
+            let (depth, _, _) = sphere_errors(&soft, c, r, view, ip, none);
             assert!(depth < 0.06, "{view} {ip}: smooth depth error {depth} mm");
+        }
+    }
+}
+
+/// The paper's cubic B-spline written out independently of the renderer: the voxel values are
+/// the control points (edge voxels repeated outside the grid) and the weights are those of the
+/// uniform cubic B-spline, `((1−t)³, 3t³−6t²+4, −3t³+3t²+3t+1, t³) / 6`.
+fn paper_bspline(vol: &Volume, p: DVec3) -> f64 {
+    let dims = vol.dims();
+    let x = (p - DVec3::from_array(vol.origin())) / DVec3::from_array(vol.spacing());
+    let mut taps = [[0.0f64; 4]; 3];
+    let mut base = [0isize; 3];
+    for a in 0..3 {
+        let f = x[a].floor();
+        let t = x[a] - f;
+        base[a] = f as isize - 1;
+        let u = 1.0 - t;
+        taps[a] = [
+            u * u * u / 6.0,
+            (3.0 * t * t * t - 6.0 * t * t + 4.0) / 6.0,
+            (-3.0 * t * t * t + 3.0 * t * t + 3.0 * t + 1.0) / 6.0,
+            t * t * t / 6.0,
+        ];
+    }
+    let at = |a: usize, k: usize| (base[a] + k as isize).clamp(0, dims[a] as isize - 1) as usize;
+    let mut v = 0.0;
+    for k in 0..4 {
+        for j in 0..4 {
+            for i in 0..4 {
+                let w = taps[0][i] * taps[1][j] * taps[2][k];
+                v += w * vol.get(at(0, i), at(1, j), at(2, k)) as f64;
+            }
+        }
+    }
+    v
+}
+
+/// `bspline` is the paper's B-spline: on a partial-volumed ellipsoid at CT spacing
+/// (1 × 1 × 2.3 mm) the renderer's hits and the first crossing of [`paper_bspline`] along the
+/// same rays agree to under 1 µm at the 99th percentile. The prefiltered spline, a different
+/// function, does not.
+#[test]
+fn bspline_is_the_paper_spline_with_voxels_as_control_points() {
+    let spacing = [1.0, 1.0, 2.3];
+    let c = DVec3::new(13.2, 11.7, 15.1);
+    let axes = DVec3::new(9.0, 7.0, 11.0);
+    let vol = sampled([27, 24, 14], spacing, [0.0; 3], 4, |q| {
+        ((q - c) / axes).length_squared() <= 1.0
+    });
+    let (lo, hi) = vol.bounds();
+    // The independent first crossing: 0.02 mm steps from the box entry, then bisection.
+    let crossing = |o: DVec3, d: DVec3| -> Option<f64> {
+        let (mut tn, mut tf) = (0.0f64, f64::INFINITY);
+        for a in 0..3 {
+            if d[a] == 0.0 {
+                continue;
+            }
+            let (t1, t2) = ((lo[a] - o[a]) / d[a], (hi[a] - o[a]) / d[a]);
+            tn = tn.max(t1.min(t2));
+            tf = tf.min(t1.max(t2));
+        }
+        let f = |t: f64| paper_bspline(&vol, o + d * t);
+        let h = 0.02;
+        let mut t = tn;
+        while t <= tf {
+            if f(t) >= 0.0 {
+                let (mut a, mut b) = ((t - h).max(tn), t);
+                if f(a) >= 0.0 {
+                    return Some(a);
+                }
+                for _ in 0..60 {
+                    let m = 0.5 * (a + b);
+                    if f(m) >= 0.0 {
+                        b = m;
+                    } else {
+                        a = m;
+                    }
+                }
+                return Some(b);
+            }
+            t += h;
+        }
+        None
+    };
+    for ip in [Interpolant::BSpline, Interpolant::BSplinePrefiltered] {
+        for view in [DVec3::NEG_Z, DVec3::new(0.3, -0.5, -0.8)] {
+            let mut s = settings(0.0, view);
+            s.interpolant = ip;
+            s.pixel_mm = Some(0.7);
+            let (map, _) = render(&vol, &s, None).unwrap();
+            let mut diffs = Vec::new();
+            for row in 0..map.height {
+                for col in 0..map.width {
+                    let z = map.z[map.index(col, row)];
+                    let o = map.origin
+                        + map.right * (col as f64 * map.pixel_size)
+                        + map.down * (row as f64 * map.pixel_size);
+                    if let (true, Some(t)) = (z.is_finite(), crossing(o, map.view)) {
+                        diffs.push((z as f64 - t).abs());
+                    }
+                }
+            }
+            assert!(diffs.len() > 300, "{ip} {view}: {} hits", diffs.len());
+            diffs.sort_by(f64::total_cmp);
+            let p99 = diffs[diffs.len() * 99 / 100];
+            println!("{ip} {view}: p99 {p99} mm over {} hits", diffs.len());
+            if ip == Interpolant::BSpline {
+                assert!(p99 < 0.001, "{view}: p99 {p99} mm from the paper's spline");
+            } else {
+                assert!(p99 > 0.01, "{view}: the prefiltered spline is another function");
+            }
         }
     }
 }
@@ -250,6 +388,7 @@ fn oblique_plane_matches_analytic_truth() {
     let vol = smooth([25, 25, 21], [1.0; 3], |p| n.dot(p) - d0);
     for ip in [
         Interpolant::BSpline,
+        Interpolant::BSplinePrefiltered,
         Interpolant::CatmullRom,
         Interpolant::Mitchell,
     ] {
@@ -273,7 +412,9 @@ fn oblique_plane_matches_analytic_truth() {
             }
         }
         assert!(checked > 100, "{ip}: {checked}");
-        let (bound, nbound) = if ip == Interpolant::BSpline {
+        // A plane has no curvature, so the paper's B-spline does not move it.
+        let bspline = matches!(ip, Interpolant::BSpline | Interpolant::BSplinePrefiltered);
+        let (bound, nbound) = if bspline {
             (0.03, 3.0)
         } else {
             (0.06, 10.0)
@@ -307,6 +448,7 @@ fn thin_plates_no_missed_first_hit() {
     let mut fixed_coarse_misses = 0;
     for ip in [
         Interpolant::BSpline,
+        Interpolant::BSplinePrefiltered,
         Interpolant::CatmullRom,
         Interpolant::Mitchell,
         Interpolant::Trilinear,
@@ -383,6 +525,7 @@ fn noisy_data_no_missed_first_hit() {
     }
     for ip in [
         Interpolant::BSpline,
+        Interpolant::BSplinePrefiltered,
         Interpolant::CatmullRom,
         Interpolant::Mitchell,
         Interpolant::Bc { b: 0.0, c: 1.0 },
@@ -443,6 +586,7 @@ fn axis_rays_no_missed_first_hit() {
     }
     for ip in [
         Interpolant::BSpline,
+        Interpolant::BSplinePrefiltered,
         Interpolant::Trilinear,
         Interpolant::CatmullRom,
         Interpolant::Bc { b: 0.0, c: 1.0 },
@@ -671,7 +815,10 @@ fn bitwise_identical_for_any_thread_count() {
 }
 
 /// right × down = view, and a small sphere at a known, asymmetric position appears at the
-/// pixel the frame predicts, nearest to the viewer at its centre minus r·view.
+/// pixel the frame predicts, nearest to the viewer at its centre minus r·view. The 0.2 mm
+/// radius bound holds for the prefiltered B-spline; the paper's (the default) shrinks this
+/// 2 mm sphere by [`bspline_shrink`] (1/6 mm at 1 mm voxels) and meets the same bound around
+/// the shrunk radius.
 #[test]
 fn frame_contract_and_known_point() {
     let p = DVec3::new(6.0, 13.0, 9.0);
@@ -679,40 +826,48 @@ fn frame_contract_and_known_point() {
     let vol = sampled([24, 20, 16], [1.0; 3], [-2.0, 1.0, 0.5], 4, |q| {
         (q - p).length() <= r
     });
-    for view in [
-        DVec3::NEG_Z,
-        DVec3::Z,
-        DVec3::X,
-        DVec3::NEG_Y,
-        DVec3::new(0.5, -0.4, -0.7),
+    for (ip, shrink) in [
+        (Interpolant::BSplinePrefiltered, 0.0),
+        (Interpolant::BSpline, bspline_shrink([1.0; 3], r, DVec3::X)),
     ] {
-        let (map, _) = render(&vol, &settings(0.0, view), None).unwrap();
-        assert!((map.right.cross(map.down) - map.view).length() < 1e-12);
-        assert!((map.view - view.normalize()).length() < 1e-12);
-        let (mut best, mut at) = (f32::INFINITY, (0, 0));
-        for row in 0..map.height {
-            for col in 0..map.width {
-                let z = map.z[map.index(col, row)];
-                assert!(z >= 0.0);
-                if z < best {
-                    best = z;
-                    at = (col, row);
+        for view in [
+            DVec3::NEG_Z,
+            DVec3::Z,
+            DVec3::X,
+            DVec3::NEG_Y,
+            DVec3::new(0.5, -0.4, -0.7),
+        ] {
+            let mut s = settings(0.0, view);
+            s.interpolant = ip;
+            let (map, _) = render(&vol, &s, None).unwrap();
+            assert!((map.right.cross(map.down) - map.view).length() < 1e-12);
+            assert!((map.view - view.normalize()).length() < 1e-12);
+            let (mut best, mut at) = (f32::INFINITY, (0, 0));
+            for row in 0..map.height {
+                for col in 0..map.width {
+                    let z = map.z[map.index(col, row)];
+                    assert!(z >= 0.0);
+                    if z < best {
+                        best = z;
+                        at = (col, row);
+                    }
                 }
             }
+            let rel = p - map.origin;
+            let want = (
+                rel.dot(map.right) / map.pixel_size,
+                rel.dot(map.down) / map.pixel_size,
+            );
+            assert!(
+                (at.0 as f64 - want.0).abs() <= 1.0 && (at.1 as f64 - want.1).abs() <= 1.0,
+                "{ip} {view}: nearest pixel {at:?}, expected {want:?}"
+            );
+            // The nearest pixel may sit up to half a pixel off the centre line.
+            let hit = map.world_hit(at.0, at.1).unwrap();
+            let rs = r - shrink;
+            assert!(((hit - p).length() - rs).abs() < 0.2, "{ip} {view}: {hit}");
+            assert!((hit - (p - map.view * rs)).length() < 0.9, "{ip} {view}: {hit}");
         }
-        let rel = p - map.origin;
-        let want = (
-            rel.dot(map.right) / map.pixel_size,
-            rel.dot(map.down) / map.pixel_size,
-        );
-        assert!(
-            (at.0 as f64 - want.0).abs() <= 1.0 && (at.1 as f64 - want.1).abs() <= 1.0,
-            "{view}: nearest pixel {at:?}, expected {want:?}"
-        );
-        // The nearest pixel may sit up to half a pixel off the centre line.
-        let hit = map.world_hit(at.0, at.1).unwrap();
-        assert!(((hit - p).length() - r).abs() < 0.2, "{view}: {hit}");
-        assert!((hit - (p - map.view * r)).length() < 0.9, "{view}: {hit}");
     }
     // For −z the image is not mirrored: +x goes right, +y goes up (row decreases).
     let (map, _) = render(&vol, &settings(0.0, DVec3::NEG_Z), None).unwrap();
@@ -878,7 +1033,7 @@ fn stress_against_dense_reference() {
             Interpolant::CatmullRom,
             Interpolant::Mitchell,
             Interpolant::Trilinear,
-            Interpolant::Bc { b: 1.0, c: 0.0 },
+            Interpolant::BSplinePrefiltered,
             Interpolant::Bc { b: 0.1, c: 0.9 },
         ][case % 6];
         let tol = [0.001, 0.01, 0.0001][case % 3];
