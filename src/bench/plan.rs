@@ -127,7 +127,7 @@ fn all_interpolants() -> Vec<Interpolant> {
         Interpolant::BSpline,
         Interpolant::CatmullRom,
         Interpolant::Mitchell,
-        Interpolant::Bc { b: 1.0, c: 0.0 },
+        Interpolant::BSplinePrefiltered,
     ]
 }
 
@@ -266,7 +266,13 @@ mod tests {
         let names: Vec<String> = p.interpolants.iter().map(|i| i.to_string()).collect();
         assert_eq!(
             names,
-            ["trilinear", "bspline", "catmull-rom", "mitchell", "bc:1,0"]
+            [
+                "trilinear",
+                "bspline",
+                "catmull-rom",
+                "mitchell",
+                "bspline-prefiltered"
+            ]
         );
         let searches: Vec<(String, f64)> = p
             .searches

@@ -171,7 +171,7 @@ pub fn accuracy(
         let errors = measure(&dm, phantom.shape.as_ref(), &params);
         let _ = writeln!(
             log,
-            "[{}/{}] {:<18} {:<11} {:<12} {:>8.3} s  rms {:.4} max {:.4} mm  missed {} false {}",
+            "[{}/{}] {:<18} {:<19} {:<12} {:>8.3} s  rms {:.4} max {:.4} mm  missed {} false {}",
             k + 1,
             runs.len(),
             pc.label,
@@ -227,7 +227,7 @@ pub fn misses(plan: &Plan, log: &mut dyn Write) -> Result<Vec<MissRun>, BenchErr
                 })?;
                 let _ = writeln!(
                     log,
-                    "misses {:<18} {:<11} fixed {:<5}: missed {} later {} of {} hits",
+                    "misses {:<18} {:<19} fixed {:<5}: missed {} later {} of {} hits",
                     pc.label,
                     interp.to_string(),
                     step,
@@ -332,7 +332,7 @@ pub fn speed(plan: &Plan, log: &mut dyn Write) -> Result<Vec<SpeedRun>, BenchErr
         };
         let _ = writeln!(
             log,
-            "speed {:<11} {}x{} on {:?}: {:.3} s, {:.2} M rays/s ({})",
+            "speed {:<19} {}x{} on {:?}: {:.3} s, {:.2} M rays/s ({})",
             interp.to_string(),
             run.width,
             run.height,

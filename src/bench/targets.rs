@@ -271,7 +271,7 @@ pub fn summary(report: &BenchReport) -> String {
     );
     let _ = writeln!(
         s,
-        "\n{:<18} {:<11} {:<12} {:>9} {:>8} {:>9} {:>9} {:>9} {:>9} {:>6} {:>6} {:>6}",
+        "\n{:<18} {:<19} {:<12} {:>9} {:>8} {:>9} {:>9} {:>9} {:>9} {:>6} {:>6} {:>6}",
         "phantom",
         "interp",
         "search",
@@ -290,7 +290,7 @@ pub fn summary(report: &BenchReport) -> String {
         let mrays = r.stats.rays as f64 / r.stats.seconds / 1e6;
         let _ = writeln!(
             s,
-            "{:<18} {:<11} {:<12} {:>9.4} {:>8.3} {:>9.5} {:>+9.5} {:>9.5} {:>9.5} {:>6} {:>6} {:>6}",
+            "{:<18} {:<19} {:<12} {:>9.4} {:>8.3} {:>9.5} {:>+9.5} {:>9.5} {:>9.5} {:>6} {:>6} {:>6}",
             r.phantom,
             r.interpolant.to_string(),
             r.search.label(),
@@ -309,14 +309,14 @@ pub fn summary(report: &BenchReport) -> String {
         let _ = writeln!(
             s,
             "\nfixed steps against the exact search (same interpolant, tolerance 0.001 mm):\n\
-             {:<18} {:<11} {:<11} {:>9} {:>8} {:>8} {:>8}",
+             {:<18} {:<19} {:<11} {:>9} {:>8} {:>8} {:>8}",
             "phantom", "interp", "search", "hits", "missed", "later", "lost"
         );
         for m in &report.misses {
             let d = &m.diff;
             let _ = writeln!(
                 s,
-                "{:<18} {:<11} {:<11} {:>9} {:>8} {:>8} {:>7.3}%",
+                "{:<18} {:<19} {:<11} {:>9} {:>8} {:>8} {:>7.3}%",
                 m.phantom,
                 m.interpolant.to_string(),
                 format!("fixed:{}", m.step_mm),
@@ -332,7 +332,7 @@ pub fn summary(report: &BenchReport) -> String {
         for r in &report.speed {
             let _ = writeln!(
                 s,
-                "{:<11} {}x{} px, {}x{}x{} voxels, {} threads: {:.4} s, {:.2} M rays/s, {} hits ({})",
+                "{:<19} {}x{} px, {}x{}x{} voxels, {} threads: {:.4} s, {:.2} M rays/s, {} hits ({})",
                 r.interpolant.to_string(),
                 r.width,
                 r.height,

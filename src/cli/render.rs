@@ -44,7 +44,8 @@ pub struct RenderArgs {
     /// Iso-value of the surface, in the volume's units (e.g. HU).
     #[arg(long, value_name = "VALUE", value_parser = parse_iso, allow_negative_numbers = true)]
     pub iso: f32,
-    /// Interpolant: trilinear, bspline, catmull-rom, mitchell or bc:B,C.
+    /// Interpolant: bspline (the paper's cubic B-spline, voxels as control points),
+    /// bspline-prefiltered (cubic-reproducing), catmull-rom, mitchell, bc:B,C or trilinear.
     #[arg(long = "interp", value_name = "NAME", default_value = "bspline")]
     pub interpolant: Interpolant,
     /// Root tolerance along the ray, mm.
