@@ -400,6 +400,7 @@ pub(crate) fn sample_run(
             rays: 100,
             hits: 50,
             seconds,
+            estimated_bytes: 0,
         },
         wall_seconds: seconds,
         errors: ErrorStats {

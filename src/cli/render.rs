@@ -363,6 +363,9 @@ fn write_outputs(
         "out": args.out.display().to_string(),
         "shade": args.shade.png.as_ref().map(|p| p.display().to_string()),
         "shading": args.shade.png.as_ref().map(|_| args.shade.shading.to_string()),
+        "estimated_bytes": u64::try_from(stats.estimated_bytes).unwrap_or(u64::MAX),
+        // Read once the outputs are written, so it covers the whole run.
+        "peak_rss_bytes": crate::volume::limits::peak_rss_bytes(),
     }))
 }
 
@@ -586,6 +589,7 @@ mod tests {
             rays: 6,
             hits: 5,
             seconds: 0.5,
+            estimated_bytes: 1234,
         };
         let v = write_outputs(&a, &a.shade_options(), &map, &stats).unwrap();
         assert_eq!(v["width"], 3);
@@ -595,6 +599,9 @@ mod tests {
         assert_eq!(v["rays_per_second"], 12.0);
         assert_eq!(v["interpolant"], "bspline");
         assert_eq!(v["search"], "exact");
+        assert_eq!(v["estimated_bytes"], 1234);
+        #[cfg(target_os = "linux")]
+        assert!(v["peak_rss_bytes"].as_u64().unwrap() > 0);
         assert_eq!(v["out"], o);
         assert_eq!(v["shade"], p);
         assert_eq!(v["shading"], "zbuffer");

@@ -43,6 +43,7 @@ use glam::DVec3;
 use thiserror::Error;
 
 use crate::depthmap::DepthMap;
+use crate::volume::limits::{memory_budget, MemoryError, RenderFootprint};
 use crate::volume::Volume;
 
 /// The interpolants of the BC-spline family (plus the tri-linear baseline).
@@ -205,6 +206,8 @@ pub struct RenderStats {
     pub rays: u64,
     pub hits: u64,
     pub seconds: f64,
+    /// The buffers the render was estimated to need, bytes (see [`RenderFootprint`]).
+    pub estimated_bytes: u128,
 }
 
 #[derive(Debug, Error)]
@@ -214,21 +217,38 @@ pub enum RenderError {
         field: &'static str,
         message: String,
     },
+    #[error(transparent)]
+    Memory(#[from] MemoryError),
 }
 
 /// Renders the depth-map of the iso-surface. `progress` is called with the number of rays
 /// finished so far (from worker threads).
 ///
 /// The coefficient volume and the skipping structure are rebuilt on each call (their cost is
-/// included in `RenderStats::seconds`). The result is bit-identical for any `threads`.
+/// included in `RenderStats::seconds`). The result is bit-identical for any `threads`. A
+/// render whose buffers would not fit in the machine's memory is refused before any of them
+/// is allocated ([`render_within`]).
 pub fn render(
     volume: &Volume,
     settings: &RenderSettings,
     progress: Option<&(dyn Fn(u64) + Sync)>,
 ) -> Result<(DepthMap, RenderStats), RenderError> {
+    render_within(volume, settings, progress, memory_budget())
+}
+
+/// [`render`] refusing, before it allocates, a render whose [`RenderFootprint`] exceeds
+/// `budget` bytes (`None`: no limit).
+pub fn render_within(
+    volume: &Volume,
+    settings: &RenderSettings,
+    progress: Option<&(dyn Fn(u64) + Sync)>,
+    budget: Option<u64>,
+) -> Result<(DepthMap, RenderStats), RenderError> {
     let start = std::time::Instant::now();
     validate(settings)?;
     let cam = camera::Camera::new(volume, settings)?;
+    let (dims, pixels) = (volume.dims(), [cam.width, cam.height]);
+    let footprint = RenderFootprint::new(dims, pixels).check(dims, pixels, budget)?;
     let mut pool = rayon::ThreadPoolBuilder::new();
     if let Some(n) = settings.threads {
         pool = pool.num_threads(n);
@@ -266,6 +286,7 @@ pub fn render(
         rays,
         hits: image.hits,
         seconds: start.elapsed().as_secs_f64(),
+        estimated_bytes: footprint.total(),
     };
     Ok((map, stats))
 }

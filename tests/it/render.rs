@@ -880,6 +880,7 @@ fn bad_settings_name_the_field() {
     let vol = Volume::filled([4, 4, 4], [1.0; 3], [0.0; 3], AIR).unwrap();
     let field_of = |s: RenderSettings| match render(&vol, &s, None) {
         Err(RenderError::Setting { field, .. }) => field,
+        Err(e @ RenderError::Memory(_)) => panic!("{e}"),
         Ok(_) => "accepted",
     };
     let base = settings(0.0, DVec3::NEG_Z);

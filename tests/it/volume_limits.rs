@@ -199,3 +199,40 @@ fn nifti_with_a_wrong_sizeof_hdr_or_no_gzip_trailer_is_refused() {
         .unwrap();
     assert_eq!(sink, plain);
 }
+
+/// A render whose buffers would not fit is refused before it allocates them, with what it
+/// would need, buffer by buffer; one that fits reports the same estimate.
+#[test]
+fn a_render_that_does_not_fit_is_refused_with_the_size_it_needs() {
+    use isomill::render::{render_within, RenderError, RenderSettings};
+    use isomill::volume::limits::{human_bytes, RenderFootprint};
+    let vol = isomill::volume::Volume::filled([40, 30, 20], [1.0; 3], [0.0; 3], 5.0).unwrap();
+    let s = RenderSettings {
+        iso: 0.0,
+        size: Some([300, 200]),
+        threads: Some(1),
+        ..RenderSettings::default()
+    };
+    let need = RenderFootprint::new([40, 30, 20], [300, 200]);
+    let budget = (need.total() - 1) as u64;
+    let e = render_within(&vol, &s, None, Some(budget)).unwrap_err();
+    let msg = e.to_string();
+    assert!(matches!(e, RenderError::Memory(_)), "{msg}");
+    for part in [
+        "40x30x20 voxels".to_string(),
+        "300x200 pixels".to_string(),
+        format!("would need {}", human_bytes(need.total())),
+        format!("samples {}", human_bytes(need.samples)),
+        format!("coefficients {}", human_bytes(need.coefficients)),
+        format!("skip bounds {}", human_bytes(need.skip)),
+        format!("output {}", human_bytes(need.output)),
+        format!("more than the {}", human_bytes(budget as u128)),
+    ] {
+        assert!(msg.contains(&part), "`{part}` not in: {msg}");
+    }
+    // The output image dominates here: 60 000 pixels against 24 000 voxels.
+    assert!(need.output > need.samples + need.coefficients + need.skip);
+    let (map, stats) = render_within(&vol, &s, None, Some(budget + 1)).unwrap();
+    assert_eq!((map.width, map.height), (300, 200));
+    assert_eq!(stats.estimated_bytes, need.total());
+}
