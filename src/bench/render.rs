@@ -1,8 +1,10 @@
 //! `isomill bench render`: renders phantoms with known surfaces under every setting of the
 //! plan and measures accuracy (against the analytic surface), robustness (fixed steps against
 //! the exact search) and throughput, and times the searches alone ([`super::stepping`]).
-//! Writes `render.csv`, `render.png`, `misses.csv`, `speed.csv` and `summary.txt` into the
-//! output directory, each as soon as its stage ends.
+//! Writes `render.csv`, `render.png`, `misses.csv`, `speed.csv`, `summary.txt` and
+//! `render.json` into the output directory, each as soon as its stage ends. The summary and
+//! the JSON say the whole run's wall and CPU time, thread count and load average
+//! ([`super::cpu::Clock`]).
 
 use std::io::Write;
 use std::path::Path;
@@ -34,6 +36,8 @@ pub struct RenderRun {
     /// Around the `render` call, for comparison with the renderer's own `stats.seconds`
     /// (both medians over the plan's repeats).
     pub wall_seconds: f64,
+    /// Process CPU seconds of the render (median over the repeats), when the platform tells.
+    pub cpu_seconds: Option<f64>,
     pub errors: ErrorStats,
     pub params: TruthParams,
 }
@@ -104,17 +108,19 @@ pub struct BenchReport {
     pub searches: Vec<SearchTiming>,
 }
 
+/// One render, with its wall time around the call and the process CPU time it took.
 fn render_one(
     phantom: &Phantom,
     s: &RenderSettings,
     what: impl Fn() -> String,
-) -> Result<(DepthMap, RenderStats, f64), BenchError> {
-    let t0 = Instant::now();
+) -> Result<(DepthMap, RenderStats, f64, Option<f64>), BenchError> {
+    let (t0, c0) = (Instant::now(), cpu_seconds());
     let (dm, stats) = render(&phantom.volume, s, None).map_err(|source| BenchError::Render {
         what: what(),
         source,
     })?;
-    Ok((dm, stats, t0.elapsed().as_secs_f64()))
+    let cpu = c0.zip(cpu_seconds()).map(|(a, b)| b - a);
+    Ok((dm, stats, t0.elapsed().as_secs_f64(), cpu))
 }
 
 fn build_logged(case: &PhantomCase, log: &mut dyn Write) -> Phantom {
@@ -158,15 +164,17 @@ pub fn accuracy(
         let phantom = &built.as_ref().expect("built above").1;
         let s = settings(phantom.iso, case.interpolant, case.search, plan.pixel_mm);
         let what = || format!("{} {} {}", pc.label, case.interpolant, case.search.label());
-        let (dm, mut stats, wall) = render_one(phantom, &s, what)?;
-        let (mut secs, mut walls) = (vec![stats.seconds], vec![wall]);
+        let (dm, mut stats, wall, cpu) = render_one(phantom, &s, what)?;
+        let (mut secs, mut walls, mut cpus) = (vec![stats.seconds], vec![wall], vec![cpu]);
         for _ in 1..plan.repeats.max(1) {
-            let (_, again, wall) = render_one(phantom, &s, what)?;
+            let (_, again, wall, cpu) = render_one(phantom, &s, what)?;
             secs.push(again.seconds);
             walls.push(wall);
+            cpus.push(cpu);
         }
         stats.seconds = median(secs);
         let wall = median(walls);
+        let cpu_seconds = cpus.into_iter().collect::<Option<Vec<f64>>>().map(median);
         let params = TruthParams::for_volume(&phantom.volume);
         let errors = measure(&dm, phantom.shape.as_ref(), &params);
         let _ = writeln!(
@@ -194,6 +202,7 @@ pub fn accuracy(
             height: dm.height,
             stats,
             wall_seconds: wall,
+            cpu_seconds,
             errors,
             params,
         });
@@ -211,12 +220,12 @@ pub fn misses(plan: &Plan, log: &mut dyn Write) -> Result<Vec<MissRun>, BenchErr
         for &interp in &mp.interpolants {
             let exact = SearchCase::exact(super::plan::FINE_TOL_MM);
             let s = settings(phantom.iso, interp, exact, plan.pixel_mm);
-            let (reference, ref_stats, _) =
+            let (reference, ref_stats, _, _) =
                 render_one(&phantom, &s, || format!("{} {interp} exact", pc.label))?;
             for &step in &mp.steps_mm {
                 let fixed = SearchCase::fixed(step);
                 let s = settings(phantom.iso, interp, fixed, plan.pixel_mm);
-                let (dm, stats, _) = render_one(&phantom, &s, || {
+                let (dm, stats, _, _) = render_one(&phantom, &s, || {
                     format!("{} {interp} fixed:{step}", pc.label)
                 })?;
                 let diff = diff_searches(&reference, &dm, surface_mm).map_err(|source| {
@@ -304,11 +313,8 @@ pub fn speed(plan: &Plan, log: &mut dyn Write) -> Result<Vec<SpeedRun>, BenchErr
         let mut last = RenderStats::default();
         let mut dims = [0; 2];
         for _ in 0..sp.repeats.max(1) {
-            let c0 = cpu_seconds();
-            let (dm, stats, _) = render_one(&phantom, &s, || format!("speed {interp}"))?;
-            if let (Some(a), Some(b)) = (c0, cpu_seconds()) {
-                cpu.push(b - a);
-            }
+            let (dm, stats, _, c) = render_one(&phantom, &s, || format!("speed {interp}"))?;
+            cpu.extend(c);
             times.push(stats.seconds);
             dims = [dm.width, dm.height];
             last = stats;
@@ -357,6 +363,7 @@ pub fn run(
         path: out.to_path_buf(),
         source,
     })?;
+    let clock = super::cpu::Clock::start();
     let (renders, searches) = accuracy(plan, log)?;
     tables::render_table(&renders)?.write(&out.join("render.csv"))?;
     tables::render_chart(&renders, plan.panel, &out.join("render.png"))?;
@@ -371,11 +378,78 @@ pub fn run(
         speed,
         searches,
     };
-    let summary = targets::summary(&report);
+    let clock = clock.stop();
+    let summary = format!(
+        "{}\nwhole bench: {}\n",
+        targets::summary(&report),
+        clock.describe()
+    );
     let path = out.join("summary.txt");
     crate::fsutil::write_atomic(&path, |w| w.write_all(summary.as_bytes()))
         .map_err(|source| BenchError::Io { path, source })?;
+    let json = report_json(&report, &clock);
+    let path = out.join("render.json");
+    crate::fsutil::write_atomic(&path, |w| {
+        serde_json::to_writer_pretty(&mut *w, &json)?;
+        w.write_all(b"\n")
+    })
+    .map_err(|source| BenchError::Io { path, source })?;
     Ok((report, summary))
+}
+
+/// `render.json`: the machine's state around the run ([`super::cpu::Clock`]) and, per
+/// render, its wall and CPU seconds beside its errors.
+pub fn report_json(report: &BenchReport, clock: &super::cpu::Clock) -> serde_json::Value {
+    use serde_json::json;
+    let renders: Vec<_> = report
+        .renders
+        .iter()
+        .map(|r| {
+            json!({
+                "phantom": r.phantom,
+                "interpolant": r.interpolant.to_string(),
+                "search": r.search.search.to_string(),
+                "tolerance_mm": r.search.tolerance_mm,
+                "rays": r.stats.rays,
+                "seconds": r.stats.seconds,
+                "wall_seconds": r.wall_seconds,
+                "cpu_seconds": r.cpu_seconds,
+                "rms_error_mm": finite(r.errors.rms_mm),
+                "max_error_mm": finite(r.errors.max_mm),
+                "p95_error_mm": finite(r.errors.p95_mm),
+            })
+        })
+        .collect();
+    let speed: Vec<_> = report
+        .speed
+        .iter()
+        .map(|s| {
+            json!({
+                "interpolant": s.interpolant.to_string(),
+                "width": s.width,
+                "height": s.height,
+                "dims": s.dims,
+                "threads": s.threads,
+                "rays": s.rays,
+                "seconds": s.seconds,
+                "rays_per_second": s.rays_per_second,
+                "cpu_seconds": s.cpu_seconds,
+                "core_share": s.core_share(),
+            })
+        })
+        .collect();
+    json!({
+        "plan": report.plan,
+        "clock": clock,
+        "busy": clock.busy(),
+        "renders": renders,
+        "speed": speed,
+    })
+}
+
+/// JSON has no NaN: an unmeasured figure is null.
+fn finite(v: f64) -> Option<f64> {
+    v.is_finite().then_some(v)
 }
 
 /// A made-up run for the table, chart and target tests.
@@ -403,6 +477,7 @@ pub(crate) fn sample_run(
             estimated_bytes: 0,
         },
         wall_seconds: seconds,
+        cpu_seconds: None,
         errors: ErrorStats {
             compared: 40,
             rms_mm: rms,

@@ -61,6 +61,10 @@ pub struct RenderBenchArgs {
     /// Pixel size of the accuracy renders, mm (default: the smallest voxel spacing).
     #[arg(long, value_name = "MM", value_parser = positive_mm)]
     pub pixel_mm: Option<f64>,
+    /// Print render.json (figures, wall and CPU time, threads, load average) on stdout
+    /// instead of the summary.
+    #[arg(long)]
+    pub json: bool,
 }
 
 fn positive_mm(s: &str) -> Result<f64, String> {
@@ -124,8 +128,15 @@ fn render(args: RenderBenchArgs) -> anyhow::Result<()> {
     let mut log = std::io::stderr();
     let (_report, summary) = crate::bench::render::run(&plan, &args.out, &mut log)
         .with_context(|| format!("bench render into {}", args.out.display()))?;
-    out!("{summary}");
-    outln!("files in {}", args.out.display());
+    if args.json {
+        let path = args.out.join("render.json");
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("reading {}", path.display()))?;
+        out!("{text}");
+    } else {
+        out!("{summary}");
+        outln!("files in {}", args.out.display());
+    }
     Ok(())
 }
 
@@ -149,7 +160,7 @@ mod tests {
     fn parses_render_bench_flags() {
         let a = parse(&["isomill", "bench", "render"]).unwrap();
         assert_eq!(a.out, PathBuf::from("out/bench"));
-        assert!(!a.quick && a.pixel_mm.is_none());
+        assert!(!a.quick && a.pixel_mm.is_none() && !a.json);
         let a = parse(&[
             "isomill",
             "bench",
@@ -159,11 +170,12 @@ mod tests {
             "d",
             "--pixel-mm",
             "0.5",
+            "--json",
         ])
         .unwrap();
         assert_eq!(
-            (a.out, a.quick, a.pixel_mm),
-            (PathBuf::from("d"), true, Some(0.5))
+            (a.out, a.quick, a.pixel_mm, a.json),
+            (PathBuf::from("d"), true, Some(0.5), true)
         );
     }
 

@@ -56,5 +56,22 @@ fn quick_render_bench_writes_every_file() {
         );
     }
     assert!(dir.path().join("summary.txt").exists());
+    // The run says how long it took, on how many threads, and how busy the machine was.
+    assert!(summary.contains("whole bench: wall "), "{summary}");
+    assert!(summary.contains("load average"), "{summary}");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("render.json")).unwrap())
+            .unwrap();
+    let clock = &json["clock"];
+    assert!(clock["wall_seconds"].as_f64().unwrap() > 0.0);
+    assert!(clock["threads"].as_u64().unwrap() >= 1);
+    #[cfg(target_os = "linux")]
+    {
+        assert!(clock["cpu_seconds"].as_f64().unwrap() > 0.0);
+        assert_eq!(clock["load_average_start"].as_array().unwrap().len(), 3);
+    }
+    assert_eq!(json["renders"].as_array().unwrap().len(), report.renders.len());
+    assert!(json["renders"][0]["wall_seconds"].as_f64().unwrap() > 0.0);
+    assert!(json["busy"].is_boolean());
     assert!(!log.is_empty());
 }
