@@ -10,6 +10,7 @@ pub mod csv;
 pub mod misses;
 pub mod plan;
 pub mod render;
+pub mod shading;
 pub mod stepping;
 pub mod stream;
 pub mod tables;

@@ -18,6 +18,11 @@ pub enum BenchWhat {
     /// surfaces, fixed-step misses, and throughput. Writes render.csv, render.png,
     /// misses.csv, speed.csv and summary.txt. Build with --release for real figures.
     Render(RenderBenchArgs),
+    /// Angular error of each shading method's normals (gradient, zbuffer, zbuffer-isomill,
+    /// zbuffer-central) against the analytic spline gradient and the true surface, on smooth
+    /// pixels and at occluding edges, thin bone and noise, beside the time each takes.
+    /// Writes shading.csv, shading.png and shading.txt.
+    Shading(ShadingBenchArgs),
     /// The CL surface's speed (1024² at 0.1 mm, 6 mm ball) against 0.2 s, and the scallop
     /// target against run time (estimated, simulated), lines and measured deviation. Writes
     /// toolpath.csv and toolpath.png.
@@ -35,6 +40,16 @@ pub struct StreamBenchArgs {
     #[arg(long, default_value = "out/bench")]
     pub out: PathBuf,
     /// Shorter rasters (about 20 s in all).
+    #[arg(long)]
+    pub quick: bool,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct ShadingBenchArgs {
+    /// Output directory (created if missing).
+    #[arg(long, default_value = "out/bench")]
+    pub out: PathBuf,
+    /// Coarse voxels, two phantoms, one repeat: seconds.
     #[arg(long)]
     pub quick: bool,
 }
@@ -77,6 +92,7 @@ fn positive_mm(s: &str) -> Result<f64, String> {
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     match args.what {
         BenchWhat::Render(a) => render(a),
+        BenchWhat::Shading(a) => shading(a),
         BenchWhat::Toolpath(a) => toolpath(a),
         BenchWhat::Stream(a) => stream(a),
     }
@@ -91,6 +107,20 @@ fn stream(args: StreamBenchArgs) -> anyhow::Result<()> {
     };
     let (_rows, summary) = run(&plan, &args.out, &mut std::io::stderr())
         .with_context(|| format!("bench stream into {}", args.out.display()))?;
+    out!("{summary}");
+    outln!("files in {}", args.out.display());
+    Ok(())
+}
+
+fn shading(args: ShadingBenchArgs) -> anyhow::Result<()> {
+    use crate::bench::shading::{run, ShadingPlan};
+    let plan = if args.quick {
+        ShadingPlan::quick()
+    } else {
+        ShadingPlan::full()
+    };
+    let (_runs, summary) = run(&plan, &args.out, &mut std::io::stderr())
+        .with_context(|| format!("bench shading into {}", args.out.display()))?;
     out!("{summary}");
     outln!("files in {}", args.out.display());
     Ok(())
