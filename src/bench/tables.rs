@@ -286,7 +286,9 @@ mod tests {
 
     #[test]
     fn render_table_has_a_row_per_run_and_quotes_bc() {
-        let runs = sweep();
+        let mut runs = sweep();
+        let bc = crate::render::Interpolant::Bc { b: 1.0, c: 0.0 };
+        runs.push(sample_run("sphere", bc, SearchCase::exact(0.01), 0.1, 0.01));
         let t = render_table(&runs).unwrap();
         assert_eq!(t.rows().len(), runs.len());
         assert_eq!(
