@@ -140,7 +140,10 @@ mod tests {
         c.load_average_end = Some([3.5, 1.0, 1.0]);
         assert!(c.busy());
         let d = c.describe();
-        assert!(d.contains("load average 1.00 1.00 1.00 at the start, 3.50"), "{d}");
+        assert!(
+            d.contains("load average 1.00 1.00 1.00 at the start, 3.50"),
+            "{d}"
+        );
         assert!(d.contains("busy machine"), "{d}");
     }
 

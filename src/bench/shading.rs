@@ -495,7 +495,10 @@ mod tests {
         assert!(find(Shading::ZBufferCentral, "edge").p95_deg > 45.0);
         assert!(find(Shading::ZBuffer, "edge").p50_deg < 1e-3);
         let text = summary(&ShadingPlan::quick(), &runs);
-        assert!(text.contains("zbuffer-isomill") && text.contains("edge"), "{text}");
+        assert!(
+            text.contains("zbuffer-isomill") && text.contains("edge"),
+            "{text}"
+        );
         assert_eq!(table(&runs).unwrap().rows().len(), runs.len());
         assert_eq!(charts(&runs).len(), 2);
     }

@@ -320,7 +320,10 @@ mod tests {
     #[test]
     fn only_the_prefiltered_bspline_prefilters() {
         assert!(Kernel::new(Interpolant::BSplinePrefiltered).prefilter);
-        for ip in all().into_iter().filter(|&i| i != Interpolant::BSplinePrefiltered) {
+        for ip in all()
+            .into_iter()
+            .filter(|&i| i != Interpolant::BSplinePrefiltered)
+        {
             assert!(!Kernel::new(ip).prefilter, "{ip}");
         }
         // The paper's B-spline is bc:1,0 exactly.

@@ -104,9 +104,9 @@ impl FromStr for Interpolant {
             "catmull-rom" => Ok(Interpolant::CatmullRom),
             "mitchell" => Ok(Interpolant::Mitchell),
             _ => {
-                let rest = s.strip_prefix("bc:").ok_or_else(|| {
-                    format!("unknown interpolant `{s}` ({})", INTERPOLANT_NAMES)
-                })?;
+                let rest = s
+                    .strip_prefix("bc:")
+                    .ok_or_else(|| format!("unknown interpolant `{s}` ({})", INTERPOLANT_NAMES))?;
                 let (b, c) = rest
                     .split_once(',')
                     .ok_or_else(|| format!("`{s}`: expected bc:B,C"))?;
@@ -217,8 +217,9 @@ pub enum RenderError {
         field: &'static str,
         message: String,
     },
+    /// Boxed: the footprint's figures would make every render result large.
     #[error(transparent)]
-    Memory(#[from] MemoryError),
+    Memory(Box<MemoryError>),
 }
 
 /// Renders the depth-map of the iso-surface. `progress` is called with the number of rays
@@ -248,7 +249,9 @@ pub fn render_within(
     validate(settings)?;
     let cam = camera::Camera::new(volume, settings)?;
     let (dims, pixels) = (volume.dims(), [cam.width, cam.height]);
-    let footprint = RenderFootprint::new(dims, pixels).check(dims, pixels, budget)?;
+    let footprint = RenderFootprint::new(dims, pixels)
+        .check(dims, pixels, budget)
+        .map_err(|e| RenderError::Memory(Box::new(e)))?;
     let mut pool = rayon::ThreadPoolBuilder::new();
     if let Some(n) = settings.threads {
         pool = pool.num_threads(n);

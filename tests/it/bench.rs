@@ -70,7 +70,10 @@ fn quick_render_bench_writes_every_file() {
         assert!(clock["cpu_seconds"].as_f64().unwrap() > 0.0);
         assert_eq!(clock["load_average_start"].as_array().unwrap().len(), 3);
     }
-    assert_eq!(json["renders"].as_array().unwrap().len(), report.renders.len());
+    assert_eq!(
+        json["renders"].as_array().unwrap().len(),
+        report.renders.len()
+    );
     assert!(json["renders"][0]["wall_seconds"].as_f64().unwrap() > 0.0);
     assert!(json["busy"].is_boolean());
     assert!(!log.is_empty());

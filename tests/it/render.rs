@@ -251,10 +251,19 @@ fn sphere_matches_analytic_truth() {
         assert!(depth < 0.1, "{view}: partial-volume depth error {depth} mm");
         let bs = Interpolant::BSpline;
         let (depth, normal, _) = sphere_errors(&soft, c, r, view, bs, paper);
-        assert!(depth < 0.03, "{view} bspline: depth {depth} mm from the shrunk sphere");
-        assert!(normal < 3.0, "{view} bspline: smooth normal error {normal} deg");
+        assert!(
+            depth < 0.03,
+            "{view} bspline: depth {depth} mm from the shrunk sphere"
+        );
+        assert!(
+            normal < 3.0,
+            "{view} bspline: smooth normal error {normal} deg"
+        );
         let (depth, _, _) = sphere_errors(&hard, c, r, view, bs, paper);
-        assert!(depth < 0.1, "{view} bspline: partial-volume depth error {depth} mm");
+        assert!(
+            depth < 0.1,
+            "{view} bspline: partial-volume depth error {depth} mm"
+        );
         for ip in [
             Interpolant::BSpline,
             Interpolant::CatmullRom,
@@ -372,7 +381,10 @@ fn bspline_is_the_paper_spline_with_voxels_as_control_points() {
             if ip == Interpolant::BSpline {
                 assert!(p99 < 0.001, "{view}: p99 {p99} mm from the paper's spline");
             } else {
-                assert!(p99 > 0.01, "{view}: the prefiltered spline is another function");
+                assert!(
+                    p99 > 0.01,
+                    "{view}: the prefiltered spline is another function"
+                );
             }
         }
     }
@@ -414,11 +426,7 @@ fn oblique_plane_matches_analytic_truth() {
         assert!(checked > 100, "{ip}: {checked}");
         // A plane has no curvature, so the paper's B-spline does not move it.
         let bspline = matches!(ip, Interpolant::BSpline | Interpolant::BSplinePrefiltered);
-        let (bound, nbound) = if bspline {
-            (0.03, 3.0)
-        } else {
-            (0.06, 10.0)
-        };
+        let (bound, nbound) = if bspline { (0.03, 3.0) } else { (0.06, 10.0) };
         assert!(worst < bound, "{ip}: plane error {worst} mm");
         assert!(
             worst_normal < nbound,
@@ -866,7 +874,10 @@ fn frame_contract_and_known_point() {
             let hit = map.world_hit(at.0, at.1).unwrap();
             let rs = r - shrink;
             assert!(((hit - p).length() - rs).abs() < 0.2, "{ip} {view}: {hit}");
-            assert!((hit - (p - map.view * rs)).length() < 0.9, "{ip} {view}: {hit}");
+            assert!(
+                (hit - (p - map.view * rs)).length() < 0.9,
+                "{ip} {view}: {hit}"
+            );
         }
     }
     // For −z the image is not mirrored: +x goes right, +y goes up (row decreases).
