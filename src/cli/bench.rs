@@ -107,8 +107,12 @@ fn stream(args: StreamBenchArgs) -> anyhow::Result<()> {
     };
     let (_rows, summary) = run(&plan, &args.out, &mut std::io::stderr())
         .with_context(|| format!("bench stream into {}", args.out.display()))?;
+    print_summary(&summary, &args.out)
+}
+
+fn print_summary(summary: &str, out: &std::path::Path) -> anyhow::Result<()> {
     out!("{summary}");
-    outln!("files in {}", args.out.display());
+    outln!("files in {}", out.display());
     Ok(())
 }
 
@@ -121,9 +125,7 @@ fn shading(args: ShadingBenchArgs) -> anyhow::Result<()> {
     };
     let (_runs, summary) = run(&plan, &args.out, &mut std::io::stderr())
         .with_context(|| format!("bench shading into {}", args.out.display()))?;
-    out!("{summary}");
-    outln!("files in {}", args.out.display());
-    Ok(())
+    print_summary(&summary, &args.out)
 }
 
 fn toolpath(args: ToolpathBenchArgs) -> anyhow::Result<()> {
