@@ -18,6 +18,11 @@ pub enum BenchWhat {
     /// surfaces, fixed-step misses, and throughput. Writes render.csv, render.png,
     /// misses.csv, speed.csv and summary.txt. Build with --release for real figures.
     Render(RenderBenchArgs),
+    /// Angular error of each shading method's normals (gradient, zbuffer, zbuffer-isomill,
+    /// zbuffer-central) against the analytic spline gradient and the true surface, on smooth
+    /// pixels and at occluding edges, thin bone and noise, beside the time each takes.
+    /// Writes shading.csv, shading.png and shading.txt.
+    Shading(ShadingBenchArgs),
     /// The CL surface's speed (1024² at 0.1 mm, 6 mm ball) against 0.2 s, and the scallop
     /// target against run time (estimated, simulated), lines and measured deviation. Writes
     /// toolpath.csv and toolpath.png.
@@ -35,6 +40,16 @@ pub struct StreamBenchArgs {
     #[arg(long, default_value = "out/bench")]
     pub out: PathBuf,
     /// Shorter rasters (about 20 s in all).
+    #[arg(long)]
+    pub quick: bool,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct ShadingBenchArgs {
+    /// Output directory (created if missing).
+    #[arg(long, default_value = "out/bench")]
+    pub out: PathBuf,
+    /// Coarse voxels, two phantoms, one repeat: seconds.
     #[arg(long)]
     pub quick: bool,
 }
@@ -61,6 +76,10 @@ pub struct RenderBenchArgs {
     /// Pixel size of the accuracy renders, mm (default: the smallest voxel spacing).
     #[arg(long, value_name = "MM", value_parser = positive_mm)]
     pub pixel_mm: Option<f64>,
+    /// Print render.json (figures, wall and CPU time, threads, load average) on stdout
+    /// instead of the summary.
+    #[arg(long)]
+    pub json: bool,
 }
 
 fn positive_mm(s: &str) -> Result<f64, String> {
@@ -73,6 +92,7 @@ fn positive_mm(s: &str) -> Result<f64, String> {
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     match args.what {
         BenchWhat::Render(a) => render(a),
+        BenchWhat::Shading(a) => shading(a),
         BenchWhat::Toolpath(a) => toolpath(a),
         BenchWhat::Stream(a) => stream(a),
     }
@@ -87,9 +107,25 @@ fn stream(args: StreamBenchArgs) -> anyhow::Result<()> {
     };
     let (_rows, summary) = run(&plan, &args.out, &mut std::io::stderr())
         .with_context(|| format!("bench stream into {}", args.out.display()))?;
+    print_summary(&summary, &args.out)
+}
+
+fn print_summary(summary: &str, out: &std::path::Path) -> anyhow::Result<()> {
     out!("{summary}");
-    outln!("files in {}", args.out.display());
+    outln!("files in {}", out.display());
     Ok(())
+}
+
+fn shading(args: ShadingBenchArgs) -> anyhow::Result<()> {
+    use crate::bench::shading::{run, ShadingPlan};
+    let plan = if args.quick {
+        ShadingPlan::quick()
+    } else {
+        ShadingPlan::full()
+    };
+    let (_runs, summary) = run(&plan, &args.out, &mut std::io::stderr())
+        .with_context(|| format!("bench shading into {}", args.out.display()))?;
+    print_summary(&summary, &args.out)
 }
 
 fn toolpath(args: ToolpathBenchArgs) -> anyhow::Result<()> {
@@ -124,8 +160,15 @@ fn render(args: RenderBenchArgs) -> anyhow::Result<()> {
     let mut log = std::io::stderr();
     let (_report, summary) = crate::bench::render::run(&plan, &args.out, &mut log)
         .with_context(|| format!("bench render into {}", args.out.display()))?;
-    out!("{summary}");
-    outln!("files in {}", args.out.display());
+    if args.json {
+        let path = args.out.join("render.json");
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("reading {}", path.display()))?;
+        out!("{text}");
+    } else {
+        out!("{summary}");
+        outln!("files in {}", args.out.display());
+    }
     Ok(())
 }
 
@@ -149,7 +192,7 @@ mod tests {
     fn parses_render_bench_flags() {
         let a = parse(&["isomill", "bench", "render"]).unwrap();
         assert_eq!(a.out, PathBuf::from("out/bench"));
-        assert!(!a.quick && a.pixel_mm.is_none());
+        assert!(!a.quick && a.pixel_mm.is_none() && !a.json);
         let a = parse(&[
             "isomill",
             "bench",
@@ -159,11 +202,12 @@ mod tests {
             "d",
             "--pixel-mm",
             "0.5",
+            "--json",
         ])
         .unwrap();
         assert_eq!(
-            (a.out, a.quick, a.pixel_mm),
-            (PathBuf::from("d"), true, Some(0.5))
+            (a.out, a.quick, a.pixel_mm, a.json),
+            (PathBuf::from("d"), true, Some(0.5), true)
         );
     }
 

@@ -4,7 +4,7 @@
 //! tiles with rayon lives apart, and output is bit-identical for any thread count.
 //!
 //! - [`kernel`]: the BC-spline weights in matrix form (and tri-linear), analytic derivative
-//!   weights, the quasi-interpolation prefilter of the default B-spline.
+//!   weights, the optional cubic-reproducing prefilter (`bspline-prefiltered`).
 //! - [`field`]: the padded coefficient volume (built once per render) and the tensor-product
 //!   evaluation: value, gradient, and the exact degree-9 polynomial along a ray in a cell.
 //! - [`skip`]: rigorous per-cell upper bounds, gathered into bricks of 4³, 16³ and 64³
@@ -43,14 +43,21 @@ use glam::DVec3;
 use thiserror::Error;
 
 use crate::depthmap::DepthMap;
+use crate::volume::limits::{memory_budget, MemoryError, RenderFootprint};
 use crate::volume::Volume;
 
 /// The interpolants of the BC-spline family (plus the tri-linear baseline).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Interpolant {
     Trilinear,
-    /// Cubic B-spline (B=1, C=0) used as a quasi-interpolant: the default.
+    /// The cubic B-spline (B=1, C=0) with the voxel values as its control points, as in
+    /// Carr, Gee, Prager and Dalton, "Quantitative visualisation of surfaces from volumetric
+    /// data": the default. It keeps the convex-hull property on the data and smooths
+    /// partial-volume ripples; it only reproduces linear functions.
     BSpline,
+    /// The cubic B-spline over samples prefiltered per axis with `[−1/6, 4/3, −1/6]`: it
+    /// reproduces cubics (sharper, 4th order) but its coefficients may leave the data's range.
+    BSplinePrefiltered,
     /// B=0, C=0.5.
     CatmullRom,
     /// B=1/3, C=1/3.
@@ -66,7 +73,7 @@ impl Interpolant {
     pub fn bc(self) -> Option<(f64, f64)> {
         match self {
             Interpolant::Trilinear => None,
-            Interpolant::BSpline => Some((1.0, 0.0)),
+            Interpolant::BSpline | Interpolant::BSplinePrefiltered => Some((1.0, 0.0)),
             Interpolant::CatmullRom => Some((0.0, 0.5)),
             Interpolant::Mitchell => Some((1.0 / 3.0, 1.0 / 3.0)),
             Interpolant::Bc { b, c } => Some((b, c)),
@@ -79,6 +86,7 @@ impl fmt::Display for Interpolant {
         match self {
             Interpolant::Trilinear => f.write_str("trilinear"),
             Interpolant::BSpline => f.write_str("bspline"),
+            Interpolant::BSplinePrefiltered => f.write_str("bspline-prefiltered"),
             Interpolant::CatmullRom => f.write_str("catmull-rom"),
             Interpolant::Mitchell => f.write_str("mitchell"),
             Interpolant::Bc { b, c } => write!(f, "bc:{b},{c}"),
@@ -92,12 +100,13 @@ impl FromStr for Interpolant {
         match s {
             "trilinear" => Ok(Interpolant::Trilinear),
             "bspline" => Ok(Interpolant::BSpline),
+            "bspline-prefiltered" => Ok(Interpolant::BSplinePrefiltered),
             "catmull-rom" => Ok(Interpolant::CatmullRom),
             "mitchell" => Ok(Interpolant::Mitchell),
             _ => {
-                let rest = s.strip_prefix("bc:").ok_or_else(|| {
-                    format!("unknown interpolant `{s}` (trilinear, bspline, catmull-rom, mitchell, bc:B,C)")
-                })?;
+                let rest = s
+                    .strip_prefix("bc:")
+                    .ok_or_else(|| format!("unknown interpolant `{s}` ({})", INTERPOLANT_NAMES))?;
                 let (b, c) = rest
                     .split_once(',')
                     .ok_or_else(|| format!("`{s}`: expected bc:B,C"))?;
@@ -116,6 +125,10 @@ impl FromStr for Interpolant {
         }
     }
 }
+
+/// The interpolant names the parser takes, for help and error texts.
+pub const INTERPOLANT_NAMES: &str =
+    "trilinear, bspline, bspline-prefiltered, catmull-rom, mitchell, bc:B,C";
 
 /// How the first crossing is searched inside a candidate interval.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -193,6 +206,8 @@ pub struct RenderStats {
     pub rays: u64,
     pub hits: u64,
     pub seconds: f64,
+    /// The buffers the render was estimated to need, bytes (see [`RenderFootprint`]).
+    pub estimated_bytes: u128,
 }
 
 #[derive(Debug, Error)]
@@ -202,21 +217,41 @@ pub enum RenderError {
         field: &'static str,
         message: String,
     },
+    /// Boxed: the footprint's figures would make every render result large.
+    #[error(transparent)]
+    Memory(Box<MemoryError>),
 }
 
 /// Renders the depth-map of the iso-surface. `progress` is called with the number of rays
 /// finished so far (from worker threads).
 ///
 /// The coefficient volume and the skipping structure are rebuilt on each call (their cost is
-/// included in `RenderStats::seconds`). The result is bit-identical for any `threads`.
+/// included in `RenderStats::seconds`). The result is bit-identical for any `threads`. A
+/// render whose buffers would not fit in the machine's memory is refused before any of them
+/// is allocated ([`render_within`]).
 pub fn render(
     volume: &Volume,
     settings: &RenderSettings,
     progress: Option<&(dyn Fn(u64) + Sync)>,
 ) -> Result<(DepthMap, RenderStats), RenderError> {
+    render_within(volume, settings, progress, memory_budget())
+}
+
+/// [`render`] refusing, before it allocates, a render whose [`RenderFootprint`] exceeds
+/// `budget` bytes (`None`: no limit).
+pub fn render_within(
+    volume: &Volume,
+    settings: &RenderSettings,
+    progress: Option<&(dyn Fn(u64) + Sync)>,
+    budget: Option<u64>,
+) -> Result<(DepthMap, RenderStats), RenderError> {
     let start = std::time::Instant::now();
     validate(settings)?;
     let cam = camera::Camera::new(volume, settings)?;
+    let (dims, pixels) = (volume.dims(), [cam.width, cam.height]);
+    let footprint = RenderFootprint::new(dims, pixels)
+        .check(dims, pixels, budget)
+        .map_err(|e| RenderError::Memory(Box::new(e)))?;
     let mut pool = rayon::ThreadPoolBuilder::new();
     if let Some(n) = settings.threads {
         pool = pool.num_threads(n);
@@ -254,6 +289,7 @@ pub fn render(
         rays,
         hits: image.hits,
         seconds: start.elapsed().as_secs_f64(),
+        estimated_bytes: footprint.total(),
     };
     Ok((map, stats))
 }
