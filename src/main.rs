@@ -8,7 +8,7 @@ fn main() -> std::process::ExitCode {
         // The reader of stdout went away (`isomill jobs | head -1`): nothing more to say.
         Err(e) if isomill::cli::is_broken_pipe(&e) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", isomill::cli::error_message(&e));
             std::process::ExitCode::FAILURE
         }
     }

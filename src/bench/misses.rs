@@ -98,6 +98,7 @@ mod tests {
             height: 1,
             z,
             normal: vec![[0.0; 3]; n],
+            cap: Vec::new(),
             pixel_size: 1.0,
             origin: DVec3::ZERO,
             right: DVec3::X,

@@ -262,6 +262,7 @@ mod tests {
             height: h,
             z: vec![f32::INFINITY; w * h],
             normal: vec![[0.0; 3]; w * h],
+            cap: Vec::new(),
             pixel_size: 0.5,
             origin: DVec3::new(-15.0, 15.0, 20.0),
             right: DVec3::X,

@@ -59,15 +59,8 @@ pub struct RenderBenchArgs {
     #[arg(long)]
     pub quick: bool,
     /// Pixel size of the accuracy renders, mm (default: the smallest voxel spacing).
-    #[arg(long, value_name = "MM", value_parser = positive_mm)]
+    #[arg(long, value_name = "MM", value_parser = super::args::positive_mm)]
     pub pixel_mm: Option<f64>,
-}
-
-fn positive_mm(s: &str) -> Result<f64, String> {
-    match s.parse::<f64>() {
-        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
-        _ => Err(format!("`{s}` is not a positive number of mm")),
-    }
 }
 
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {

@@ -130,6 +130,14 @@ fn connect(c: &Conn) -> anyhow::Result<Client> {
         .clone()
         .or_else(|| std::env::var_os("ISOMILL_SOCKET").map(PathBuf::from))
         .unwrap_or_else(|| PathBuf::from(DEFAULT_SOCKET));
+    if !path.exists() {
+        anyhow::bail!(
+            "no daemon at {}: start one with `isomill serve --config isomill.toml` (its [api] \
+             socket is the path to pass), or point at a running one with --socket PATH or \
+             $ISOMILL_SOCKET",
+            path.display()
+        );
+    }
     Ok(Client::unix(&path)?)
 }
 

@@ -40,7 +40,10 @@ pub fn run(args: InfoArgs) -> anyhow::Result<()> {
     let volume = io::load_opts(&args.volume, &opts)
         .with_context(|| format!("cannot load {}", args.volume.display()))?;
     let volume = crop::apply_roi(volume, args.roi)?;
-    let info = stats::info(&volume);
+    let mut info = stats::info(&volume);
+    if info.suggested_iso.is_none() {
+        info.suggested_iso = air_to_bone_suggestion(&volume, &info);
+    }
     let text = if args.json {
         serde_json::to_string_pretty(&info)? + "\n"
     } else {
@@ -51,6 +54,19 @@ pub fn run(args: InfoArgs) -> anyhow::Result<()> {
         .write_all(text.as_bytes())
         .context("cannot write to stdout")?;
     Ok(())
+}
+
+/// Without soft tissue (the built-in phantoms: air and bone only) the steepest edge is
+/// searched between the air and the bone values instead, which is the only edge there is.
+fn air_to_bone_suggestion(
+    volume: &crate::volume::Volume,
+    info: &VolumeInfo,
+) -> Option<stats::IsoSuggestion> {
+    let m = &info.materials;
+    let (air, bone) = (m.air?, m.bone?);
+    (air.value < bone.value)
+        .then(|| stats::steepest_iso(volume, air.value, bone.value))
+        .flatten()
 }
 
 fn v3(v: [f64; 3]) -> String {
@@ -136,7 +152,8 @@ pub fn render_text(name: &str, i: &VolumeInfo) -> String {
         None => {
             let _ = writeln!(
                 s,
-                "suggested bone iso-value: none (no soft-tissue value below a bone value to search between)"
+                "suggested bone iso-value: none (no soft-tissue or air value below a bone value to search \
+                 between; try a value between the peaks above)"
             );
         }
     }

@@ -20,6 +20,7 @@ macro_rules! outln {
     }};
 }
 
+pub mod args;
 pub mod bench;
 pub mod client;
 pub mod demo;
@@ -27,6 +28,7 @@ pub mod demo_daemon;
 mod demo_job;
 pub mod info;
 pub mod phantom;
+pub mod progress;
 pub mod render;
 pub mod serve;
 pub mod toolpath;
@@ -76,6 +78,34 @@ pub fn is_broken_pipe(e: &anyhow::Error) -> bool {
     })
 }
 
+/// The one-line message for `e`: its chain joined by `: `, without what a cause repeats of
+/// the message before it. Library errors often print their source inside their own message
+/// (`{path}: {source}`) and contexts often name the file or flag their cause names again, so
+/// the plain `{:#}` form says the same thing twice.
+pub fn error_message(e: &anyhow::Error) -> String {
+    let mut parts: Vec<String> = Vec::new();
+    for cause in e.chain() {
+        let mut text = cause.to_string();
+        if let Some(last) = parts.last() {
+            if last.contains(text.as_str()) {
+                continue;
+            }
+            // The cause opens with what the message before it ends with (`--roi` then
+            // `--roi: …`, `reading a.exr` then `a.exr: …`): say it once.
+            let cut = text
+                .match_indices(": ")
+                .map(|(k, _)| k)
+                .filter(|&k| last.ends_with(&text[..k]))
+                .last();
+            if let Some(k) = cut {
+                text = text[k + 2..].to_string();
+            }
+        }
+        parts.push(text);
+    }
+    parts.join(": ")
+}
+
 pub fn init_tracing(verbose: u8) {
     use tracing_subscriber::EnvFilter;
     let default = match verbose {
@@ -100,5 +130,42 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Serve(a) => serve::run(a),
         Command::Client(c) => client::run(c),
         Command::Toolpath(a) => toolpath::run(*a),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::error_message;
+    use anyhow::Context as _;
+
+    #[derive(Debug, thiserror::Error)]
+    #[error("{path}: {source}")]
+    struct PathError {
+        path: String,
+        source: std::io::Error,
+    }
+
+    #[test]
+    fn error_messages_say_each_thing_once() {
+        let io = std::io::Error::from(std::io::ErrorKind::NotFound);
+        let io_text = io.to_string();
+        let e = Err::<(), _>(PathError {
+            path: "nope.exr".into(),
+            source: io,
+        })
+        .context("reading the depth-map nope.exr")
+        .unwrap_err();
+        assert_eq!(
+            error_message(&e),
+            format!("reading the depth-map nope.exr: {io_text}")
+        );
+        let e = Err::<(), _>(anyhow::anyhow!("--roi: the box is empty"))
+            .context("--roi")
+            .unwrap_err();
+        assert_eq!(error_message(&e), "--roi: the box is empty");
+        let e = Err::<(), _>(anyhow::anyhow!("inner"))
+            .context("outer")
+            .unwrap_err();
+        assert_eq!(error_message(&e), "outer: inner");
     }
 }

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use anyhow::{bail, Context};
+use anyhow::Context;
 
 use crate::volume::nrrd::{self, WriteOptions};
 use crate::volume::phantom::{try_build, PhantomError, PhantomKind, PhantomSpec};
@@ -16,8 +16,9 @@ pub struct PhantomArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// Voxel spacing in mm: `X,Y,Z`, or one value for all three axes.
-    #[arg(long, default_value = "1,1,1", allow_negative_numbers = true)]
-    pub spacing: String,
+    #[arg(long, value_name = "X,Y,Z", default_value = "1,1,1", allow_hyphen_values = true,
+          value_parser = super::args::spacing)]
+    pub spacing: [f64; 3],
     /// Standard deviation of added Gaussian noise, HU.
     #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     pub noise: f64,
@@ -29,51 +30,11 @@ pub struct PhantomArgs {
     pub seed: u64,
 }
 
-/// Parses `X,Y,Z` (or a single value) into a spacing, naming the flag in every error.
-pub fn parse_spacing(s: &str) -> anyhow::Result<[f64; 3]> {
-    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
-    let values = parts
-        .iter()
-        .enumerate()
-        .map(|(n, p)| {
-            let v: f64 = p.parse().with_context(|| {
-                format!("--spacing `{s}`: value {} (`{p}`) is not a number", n + 1)
-            })?;
-            if !(v.is_finite() && v > 0.0) {
-                bail!(
-                    "--spacing `{s}`: value {} is {v}: it must be a positive number of mm",
-                    n + 1
-                );
-            }
-            Ok(v)
-        })
-        .collect::<anyhow::Result<Vec<f64>>>()?;
-    match values[..] {
-        [v] => Ok([v; 3]),
-        [x, y, z] => Ok([x, y, z]),
-        _ => bail!(
-            "--spacing `{s}`: expected X,Y,Z (three values) or one value, got {}",
-            values.len()
-        ),
-    }
-}
-
 pub fn run(args: PhantomArgs) -> anyhow::Result<()> {
-    let spacing = parse_spacing(&args.spacing)?;
-    let ext = args
-        .out
-        .extension()
-        .and_then(|e| e.to_str())
-        .map(str::to_ascii_lowercase);
-    if !matches!(ext.as_deref(), Some("nrrd" | "nhdr")) {
-        bail!(
-            "--out {}: the phantom is written as NRRD, so the name must end in .nrrd or .nhdr",
-            args.out.display()
-        );
-    }
+    super::args::check_output("--out", &args.out, &["nrrd", "nhdr"], "an NRRD volume")?;
     let spec = PhantomSpec {
         kind: args.name,
-        spacing,
+        spacing: args.spacing,
         noise_hu: args.noise,
         blur_mm: args.blur,
         seed: args.seed,
@@ -107,20 +68,23 @@ mod tests {
     use super::*;
 
     #[test]
-    fn spacing_forms() {
-        assert_eq!(parse_spacing("1,1,2.3").unwrap(), [1.0, 1.0, 2.3]);
-        assert_eq!(parse_spacing(" 0.5 , 0.5,1 ").unwrap(), [0.5, 0.5, 1.0]);
-        assert_eq!(parse_spacing("0.7").unwrap(), [0.7; 3]);
-    }
-
-    #[test]
     fn spacing_errors_name_the_flag() {
-        for bad in ["1,1", "1,x,1", "1,0,1", "1,-2,1", "1,1,inf", "", "1,2,3,4"] {
-            let e = format!("{:#}", parse_spacing(bad).unwrap_err());
-            assert!(e.contains("--spacing"), "{bad}: {e}");
+        use crate::cli::Cli;
+        use clap::Parser;
+        for bad in ["1,1", "1,x,1", "1,0,1", "1,-2,1", "1,1,inf", "1,2,3,4"] {
+            let e = Cli::try_parse_from([
+                "isomill",
+                "phantom",
+                "sphere",
+                "--out",
+                "p.nrrd",
+                "--spacing",
+                bad,
+            ])
+            .unwrap_err()
+            .to_string();
+            assert!(e.contains("--spacing") && e.contains(bad), "{bad}: {e}");
         }
-        let e = format!("{:#}", parse_spacing("1,x,1").unwrap_err());
-        assert!(e.contains("value 2"), "{e}");
     }
 
     #[test]

@@ -4,27 +4,16 @@
 //! paths) and nothing else; otherwise a short summary goes to stderr. A progress bar is drawn
 //! on stderr only when stderr is a terminal.
 
-use std::io::IsTerminal;
 use std::path::PathBuf;
-use std::time::Duration;
 
 use anyhow::{bail, Context};
 use glam::DVec3;
 
+use super::args::{self, ImageSize};
+use super::progress::Progress;
 use crate::depthmap::DepthMap;
 use crate::render::shade::{self, ShadeOptions, Shading, ZBufferParams};
 use crate::render::{Interpolant, RenderSettings, RenderStats, Search};
-
-/// Largest accepted image side and pixel count: beyond these the maps would not fit in memory
-/// on ordinary machines, and a clear refusal beats an allocation failure.
-const MAX_SIDE: usize = 65_536;
-const MAX_PIXELS: usize = 1 << 28;
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct ImageSize {
-    pub width: usize,
-    pub height: usize,
-}
 
 #[derive(Debug, clap::Args)]
 pub struct RenderArgs {
@@ -42,13 +31,13 @@ pub struct RenderArgs {
           value_parser = crate::volume::crop::parse_roi)]
     pub roi: Option<(DVec3, DVec3)>,
     /// Iso-value of the surface, in the volume's units (e.g. HU).
-    #[arg(long, value_name = "VALUE", value_parser = parse_iso, allow_negative_numbers = true)]
+    #[arg(long, value_name = "VALUE", value_parser = args::iso, allow_negative_numbers = true)]
     pub iso: f32,
     /// Interpolant: trilinear, bspline, catmull-rom, mitchell or bc:B,C.
     #[arg(long = "interp", value_name = "NAME", default_value = "bspline")]
     pub interpolant: Interpolant,
     /// Root tolerance along the ray, mm.
-    #[arg(long, value_name = "MM", default_value = "0.001", value_parser = parse_positive_mm, allow_negative_numbers = true)]
+    #[arg(long, value_name = "MM", default_value = "0.001", value_parser = args::positive_mm, allow_negative_numbers = true)]
     pub tolerance: f64,
     /// Crossing search: exact, or fixed:MM (fixed steps then bisection).
     #[arg(long, value_name = "exact|fixed:MM", default_value = "exact")]
@@ -57,7 +46,7 @@ pub struct RenderArgs {
     #[arg(long, value_name = "DEPTH.exr")]
     pub out: PathBuf,
     /// Worker threads (default: all cores).
-    #[arg(long, value_name = "N", value_parser = parse_threads)]
+    #[arg(long, value_name = "N", value_parser = args::threads)]
     pub threads: Option<usize>,
     /// Print one JSON object with the figures on stdout.
     #[arg(long)]
@@ -74,16 +63,16 @@ pub struct RenderArgs {
 #[command(next_help_heading = "Camera")]
 pub struct CameraArgs {
     /// Ray direction: +x -x +y -y +z -z, x (= +x), or a,b,c.
-    #[arg(long, value_name = "DIR", default_value = "-z", value_parser = parse_dir, allow_hyphen_values = true)]
+    #[arg(long, value_name = "DIR", default_value = "-z", value_parser = args::direction, allow_hyphen_values = true)]
     pub view: DVec3,
     /// Up direction of the image (default: chosen by the renderer for the view).
-    #[arg(long, value_name = "DIR", value_parser = parse_dir, allow_hyphen_values = true)]
+    #[arg(long, value_name = "DIR", value_parser = args::direction, allow_hyphen_values = true)]
     pub up: Option<DVec3>,
     /// Pixel size in mm (default: the smallest voxel spacing).
-    #[arg(long, value_name = "MM", value_parser = parse_positive_mm, allow_negative_numbers = true)]
+    #[arg(long, value_name = "MM", value_parser = args::positive_mm, allow_negative_numbers = true)]
     pub pixel: Option<f64>,
     /// Image size in pixels, WxH (default: fits the volume).
-    #[arg(long, value_name = "WxH", value_parser = parse_size)]
+    #[arg(long, value_name = "WxH", value_parser = args::size)]
     pub size: Option<ImageSize>,
 }
 
@@ -99,112 +88,25 @@ pub struct ShadeArgs {
     #[arg(long, value_name = "NAME", default_value = "gradient")]
     pub shading: Shading,
     /// Direction towards the light (default: towards the viewer).
-    #[arg(long, value_name = "DIR", value_parser = parse_dir, allow_hyphen_values = true)]
+    #[arg(long, value_name = "DIR", value_parser = args::direction, allow_hyphen_values = true)]
     pub light: Option<DVec3>,
     /// Ambient light in [0, 1].
-    #[arg(long, value_name = "A", default_value = "0.1", value_parser = parse_unit_interval)]
+    #[arg(long, value_name = "A", default_value = "0.1", value_parser = args::unit_interval)]
     pub ambient: f64,
     /// z-buffer shading: one-sided angles steeper than this cross a discontinuity (degrees).
-    #[arg(long, value_name = "DEG", default_value = "65", value_parser = parse_theta_max)]
+    #[arg(long, value_name = "DEG", default_value = "65", value_parser = args::theta_max)]
     pub theta_max: f64,
     /// z-buffer shading: angle jumps below this count as smooth (degrees).
-    #[arg(long, value_name = "DEG", default_value = "20", value_parser = parse_delta_theta_max)]
+    #[arg(long, value_name = "DEG", default_value = "20", value_parser = args::delta_theta_max)]
     pub delta_theta_max: f64,
 }
 
-/// Parses `+x -x +y -y +z -z`, a bare axis (`x` = `+x`), or `a,b,c`; returns a unit vector.
-/// The grammar lives in the renderer's camera module; the CLI only normalises.
-pub fn parse_dir(s: &str) -> Result<DVec3, String> {
-    crate::render::parse_direction(s).map(DVec3::normalize)
-}
-
-/// Parses `WxH` (both at least 1).
-pub fn parse_size(s: &str) -> Result<ImageSize, String> {
-    let (w, h) = s
-        .split_once(['x', 'X'])
-        .ok_or_else(|| format!("`{s}`: expected WxH, e.g. 640x480"))?;
-    let side = |t: &str| {
-        t.trim()
-            .parse::<usize>()
-            .ok()
-            .filter(|&n| (1..=MAX_SIDE).contains(&n))
-            .ok_or_else(|| {
-                format!("`{s}`: `{t}` is not a whole number of pixels in 1..={MAX_SIDE}")
-            })
-    };
-    let (width, height) = (side(w)?, side(h)?);
-    if width * height > MAX_PIXELS {
-        return Err(format!(
-            "`{s}`: {} pixels is more than the {MAX_PIXELS} supported",
-            width * height
-        ));
-    }
-    Ok(ImageSize { width, height })
-}
-
-fn parse_number(s: &str) -> Result<f64, String> {
-    s.trim()
-        .parse::<f64>()
-        .ok()
-        .filter(|v| v.is_finite())
-        .ok_or_else(|| format!("`{s}` is not a finite number"))
-}
-
-pub fn parse_iso(s: &str) -> Result<f32, String> {
-    let v = parse_number(s)?;
-    if v.abs() > f32::MAX as f64 {
-        return Err(format!("`{s}` is out of range"));
-    }
-    Ok(v as f32)
-}
-
-pub fn parse_positive_mm(s: &str) -> Result<f64, String> {
-    let v = parse_number(s)?;
-    if v > 0.0 {
-        Ok(v)
-    } else {
-        Err(format!("`{s}`: must be a positive number of mm"))
-    }
-}
-
-pub fn parse_unit_interval(s: &str) -> Result<f64, String> {
-    let v = parse_number(s)?;
-    if (0.0..=1.0).contains(&v) {
-        Ok(v)
-    } else {
-        Err(format!("`{s}`: must lie in [0, 1]"))
-    }
-}
-
-pub fn parse_theta_max(s: &str) -> Result<f64, String> {
-    let v = parse_number(s)?;
-    if v > 0.0 && v < 90.0 {
-        Ok(v)
-    } else {
-        Err(format!("`{s}`: must lie strictly between 0 and 90 degrees"))
-    }
-}
-
-pub fn parse_delta_theta_max(s: &str) -> Result<f64, String> {
-    let v = parse_number(s)?;
-    if v > 0.0 && v <= 180.0 {
-        Ok(v)
-    } else {
-        Err(format!("`{s}`: must lie in (0, 180] degrees"))
-    }
-}
-
-pub fn parse_threads(s: &str) -> Result<usize, String> {
-    match s.trim().parse::<usize>() {
-        Ok(n) if n >= 1 => Ok(n),
-        _ => Err(format!(
-            "`{s}`: must be a whole number of threads, at least 1"
-        )),
-    }
-}
-
-/// Checks that need more than one flag.
+/// Checks that need more than one flag, and the output paths.
 fn check_combination(args: &RenderArgs) -> anyhow::Result<()> {
+    args::check_output("--out", &args.out, &["exr"], "an OpenEXR depth-map")?;
+    if let Some(png) = &args.shade.png {
+        args::check_output("--shade", png, &["png"], "a PNG image")?;
+    }
     if let Some(up) = args.camera.up {
         if args.camera.view.cross(up).length() < 1e-6 {
             bail!(
@@ -250,37 +152,59 @@ impl RenderArgs {
     }
 }
 
-/// A progress bar on stderr when it is a terminal; `None` otherwise (logs and pipes stay
-/// clean).
-fn progress_bar(size: Option<ImageSize>) -> Option<indicatif::ProgressBar> {
-    if !std::io::stderr().is_terminal() {
-        return None;
-    }
-    let (bar, template) = match size {
-        Some(s) => (
-            indicatif::ProgressBar::new((s.width * s.height) as u64),
-            "{bar:40} {percent:>3}% {human_pos}/{human_len} rays, {per_sec}, eta {eta}",
-        ),
-        None => (
-            indicatif::ProgressBar::no_length(),
-            "{spinner} {human_pos} rays, {per_sec}, {elapsed}",
-        ),
-    };
-    if let Ok(style) = indicatif::ProgressStyle::with_template(template) {
-        bar.set_style(style);
-    }
-    bar.enable_steady_tick(Duration::from_millis(200));
-    Some(bar)
-}
-
 fn rays_per_second(stats: &RenderStats) -> Option<f64> {
     (stats.seconds > 0.0).then(|| stats.rays as f64 / stats.seconds)
+}
+
+/// Refuses an iso-value the volume (after `--roi`) cannot cross: above its largest value
+/// no ray hits, and at or below its smallest every ray "hits" where it enters the volume, a
+/// flat cap rather than a surface.
+fn check_iso(iso: f32, volume: &crate::volume::Volume, roi: bool) -> anyhow::Result<()> {
+    let (lo, hi) = volume.value_range();
+    if iso > lo && iso <= hi {
+        return Ok(());
+    }
+    let whose = if roi {
+        "the --roi box's values"
+    } else {
+        "the volume's values"
+    };
+    let what = if iso > hi {
+        "no ray would hit"
+    } else {
+        "every ray would start inside material, giving a flat cap at the volume's face"
+    };
+    bail!(
+        "--iso {iso}: outside {whose}, which run from {lo} to {hi}, so {what}; choose a value \
+         in between (`isomill info` suggests one)"
+    )
+}
+
+/// The warning for a depth-map that holds no surface, or `None` when it does.
+pub fn empty_surface_warning(map: &DepthMap) -> Option<String> {
+    let (hits, caps) = (map.hits(), map.caps());
+    if hits == 0 {
+        Some(format!(
+            "no hit: no ray met the surface at iso {}, so the depth-map is empty (try another --iso, \
+             --view or --roi)",
+            map.iso
+        ))
+    } else if caps == hits {
+        Some(format!(
+            "every hit ({hits}) is an entry cap at the volume's face, not the surface at iso \
+             {}: the rays start inside material (try a higher --iso or another --view)",
+            map.iso
+        ))
+    } else {
+        None
+    }
 }
 
 pub fn run(args: RenderArgs) -> anyhow::Result<()> {
     check_combination(&args)?;
     let settings = args.settings();
     let shade_opts = args.shade_options();
+    let progress = Progress::new();
 
     let opts = crate::volume::limits::LoadOptions {
         series: args.series.as_deref(),
@@ -289,24 +213,36 @@ pub fn run(args: RenderArgs) -> anyhow::Result<()> {
             .unwrap_or_else(crate::volume::limits::default_max_voxels),
         ..Default::default()
     };
+    progress.stage(format!("loading {}", args.volume.display()));
     let volume = crate::volume::io::load_opts(&args.volume, &opts).context("loading the volume")?;
     // The crop comes first, so nothing after it pays for the whole scan.
     let volume = crate::volume::crop::apply_roi(volume, args.roi).context("--roi")?;
+    check_iso(args.iso, &volume, args.roi.is_some())?;
 
-    let bar = progress_bar(args.camera.size);
-    let report = |n: u64| {
-        if let Some(b) = &bar {
-            b.set_position(n);
-        }
-    };
-    let progress: Option<&(dyn Fn(u64) + Sync)> = bar.as_ref().map(|_| &report as _);
-    let rendered = crate::render::render(&volume, &settings, progress);
-    if let Some(b) = &bar {
-        b.finish_and_clear();
+    match crate::render::camera::Camera::new(&volume, &settings) {
+        Ok(cam) => progress.counted(
+            "rendering (coefficients, then rays)",
+            (cam.width * cam.height) as u64,
+            "rays",
+        ),
+        Err(_) => progress.stage("rendering"),
     }
-    let (map, stats) = rendered.context("rendering")?;
+    let report = |n: u64| progress.set(n);
+    let (map, stats) =
+        crate::render::render(&volume, &settings, Some(&report)).context("rendering")?;
 
-    let summary = write_outputs(&args, &shade_opts, &map, &stats)?;
+    let summary = write_outputs(&args, &shade_opts, &map, &stats, &progress)?;
+    progress.finish();
+    if let Some(w) = empty_surface_warning(&map) {
+        eprintln!("warning: {w}");
+    } else if map.caps() > 0 {
+        eprintln!(
+            "note: {} of {} hits are entry caps at the volume's face (rays that start inside \
+             material); they are flagged in the depth-map and `toolpath` leaves them uncut",
+            map.caps(),
+            map.hits()
+        );
+    }
     if args.json {
         outln!("{summary}");
     } else {
@@ -335,10 +271,13 @@ fn write_outputs(
     shade_opts: &ShadeOptions,
     map: &DepthMap,
     stats: &RenderStats,
+    progress: &Progress,
 ) -> anyhow::Result<serde_json::Value> {
-    map.write_exr(&args.out)
+    progress.counted(format!("writing {}", args.out.display()), 100, "%");
+    map.write_exr_with_progress(&args.out, &mut |f| progress.set((f * 100.0) as u64))
         .context("writing the depth-map (--out)")?;
     if let Some(png) = &args.shade.png {
+        progress.stage(format!("shading {}", png.display()));
         let write = || shade::write_shaded_png(map, shade_opts, png);
         match args.threads {
             Some(n) => rayon::ThreadPoolBuilder::new()
@@ -355,6 +294,7 @@ fn write_outputs(
         "height": map.height,
         "rays": stats.rays,
         "hits": stats.hits,
+        "caps": map.caps(),
         "seconds": stats.seconds,
         "rays_per_second": rays_per_second(stats),
         "interpolant": args.interpolant.to_string(),
@@ -384,59 +324,6 @@ mod tests {
 
     fn parse_err(extra: &[&str]) -> String {
         parse(extra).unwrap_err().to_string()
-    }
-
-    #[test]
-    fn directions() {
-        assert_eq!(parse_dir("+x").unwrap(), DVec3::X);
-        assert_eq!(parse_dir("-y").unwrap(), DVec3::NEG_Y);
-        assert_eq!(parse_dir("z").unwrap(), DVec3::Z);
-        assert_eq!(parse_dir("-Z").unwrap(), DVec3::NEG_Z);
-        let v = parse_dir("1, 1, 0").unwrap();
-        assert!((v - DVec3::new(1.0, 1.0, 0.0).normalize()).length() < 1e-15);
-        assert!(parse_dir("0,0,0").unwrap_err().contains("zero"));
-        assert!(parse_dir("1,2").is_err());
-        assert!(parse_dir("1,nan,2").unwrap_err().contains("nan"));
-        assert!(parse_dir("+w").is_err());
-        assert!(parse_dir("").is_err());
-    }
-
-    #[test]
-    fn sizes() {
-        assert_eq!(
-            parse_size("640x480").unwrap(),
-            ImageSize {
-                width: 640,
-                height: 480
-            }
-        );
-        assert_eq!(
-            parse_size("3X2").unwrap(),
-            ImageSize {
-                width: 3,
-                height: 2
-            }
-        );
-        assert!(parse_size("640").is_err());
-        assert!(parse_size("0x10").is_err());
-        assert!(parse_size("10x-1").is_err());
-        assert!(parse_size("65536x65536").unwrap_err().contains("more than"));
-        assert!(parse_size("70000x1").is_err());
-    }
-
-    #[test]
-    fn numbers() {
-        assert_eq!(parse_positive_mm("0.25").unwrap(), 0.25);
-        assert!(parse_positive_mm("0").is_err());
-        assert!(parse_positive_mm("-1").is_err());
-        assert!(parse_positive_mm("inf").is_err());
-        assert!(parse_iso("1e40").is_err());
-        assert_eq!(parse_iso("-500").unwrap(), -500.0);
-        assert!(parse_threads("0").is_err());
-        assert_eq!(parse_threads("4").unwrap(), 4);
-        assert!(parse_theta_max("90").is_err());
-        assert!(parse_delta_theta_max("0").is_err());
-        assert!(parse_unit_interval("1.1").is_err());
     }
 
     #[test]
@@ -572,6 +459,7 @@ mod tests {
             height: 2,
             z: vec![1.0, 1.5, f32::INFINITY, 1.0, 1.5, 2.0],
             normal: vec![[0.0, 0.0, 1.0]; 6],
+            cap: Vec::new(),
             pixel_size: 0.5,
             origin: DVec3::ZERO,
             right: DVec3::X,
@@ -586,7 +474,7 @@ mod tests {
             hits: 5,
             seconds: 0.5,
         };
-        let v = write_outputs(&a, &a.shade_options(), &map, &stats).unwrap();
+        let v = write_outputs(&a, &a.shade_options(), &map, &stats, &Progress::new()).unwrap();
         assert_eq!(v["width"], 3);
         assert_eq!(v["height"], 2);
         assert_eq!(v["rays"], 6);

@@ -19,7 +19,18 @@ pub struct ServeArgs {
     pub config: PathBuf,
 }
 
+/// What a config must hold, for a user who has none yet.
+pub const CONFIG_NEEDS: &str = "a config needs [serial] port, [machine] travel_mm and \
+    safe_z_mm, [storage] data_dir and [api] socket (see the isomill.toml example under \
+    \"The daemon\" in README.md)";
+
 pub fn run(args: ServeArgs) -> anyhow::Result<()> {
+    if !args.config.is_file() {
+        anyhow::bail!(
+            "--config {}: no such file; {CONFIG_NEEDS}",
+            args.config.display()
+        );
+    }
     let settings = config::load(&args.config)?;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()

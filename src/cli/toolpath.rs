@@ -7,73 +7,73 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context as _};
 
+use super::args;
+pub use super::args::RoughSpec;
+use super::progress::Progress;
 use crate::depthmap::DepthMap;
 use crate::toolpath::{
     plan, Anchor, Direction, MachineEnvelope, Mask, Miss, PlacementMode, Program, RoughSettings,
     Stepover, Stock, Tool, ToolChange, ToolShape, ToolpathSettings,
 };
 
-/// The contact slope (degrees) above which `--direction xy` adds a Y pass.
-pub const XY_CONTACT_DEG: f64 = 45.0;
-
 #[derive(Debug, clap::Args)]
 pub struct ToolpathArgs {
     /// The depth-map (OpenEXR written by `isomill render`).
     pub depth: PathBuf,
     /// Finishing tool: flat:D, ball:D or bull:D,R (mm).
-    #[arg(long, value_name = "SHAPE", value_parser = parse_shape)]
+    #[arg(long, value_name = "SHAPE", value_parser = args::tool_shape)]
     pub tool: ToolShape,
     /// Roughing first: SHAPE[,step=MM][,leave=MM][,stepover=MM] (defaults step 2, leave 0.3).
-    #[arg(long, value_name = "SPEC", value_parser = parse_rough)]
+    #[arg(long, value_name = "SPEC", value_parser = args::rough)]
     pub rough: Option<RoughSpec>,
     /// Scallop target, mm (sets the tolerance split; with --tolerance, the rest goes to
     /// simplification).
-    #[arg(long, value_name = "MM", value_parser = positive, allow_hyphen_values = true)]
+    #[arg(long, value_name = "MM", value_parser = args::positive, allow_hyphen_values = true)]
     pub scallop: Option<f64>,
     /// Fixed finishing stepover, mm (instead of one from the scallop).
-    #[arg(long, value_name = "MM", value_parser = positive, allow_hyphen_values = true)]
+    #[arg(long, value_name = "MM", value_parser = args::positive, allow_hyphen_values = true)]
     pub stepover: Option<f64>,
     /// Finishing raster direction: x, y, or xy (Y again where the slope exceeds 45°).
-    #[arg(long, value_name = "DIR", value_parser = parse_direction, default_value = "x")]
+    #[arg(long, value_name = "DIR", value_parser = args::raster_direction, default_value = "x")]
     pub direction: Direction,
     /// Total form-error budget, mm (default 0.02, or derived from --scallop).
-    #[arg(long, value_name = "MM", value_parser = positive, allow_hyphen_values = true)]
+    #[arg(long, value_name = "MM", value_parser = args::positive, allow_hyphen_values = true)]
     pub tolerance: Option<f64>,
     /// Stock box X0,Y0,Z0:X1,Y1,Z1 (default: the image's extent at X,Y ≥ 0, top at Z 0,
     /// deep enough for the surface plus 3 mm).
-    #[arg(long, value_name = "BOX", value_parser = parse_stock, allow_hyphen_values = true)]
+    #[arg(long, value_name = "BOX", value_parser = args::stock, allow_hyphen_values = true)]
     pub stock: Option<Stock>,
     /// Where the image goes on the stock: centre, lower-left, lower-right, upper-left,
     /// upper-right.
-    #[arg(long, value_name = "ANCHOR", value_parser = parse_anchor, default_value = "centre")]
+    #[arg(long, value_name = "ANCHOR", value_parser = args::anchor, default_value = "centre")]
     pub anchor: Anchor,
     /// Height of the surface's highest point, mm (default: the stock top).
-    #[arg(long, value_name = "Z", value_parser = finite, allow_hyphen_values = true)]
+    #[arg(long, value_name = "Z", value_parser = args::finite, allow_hyphen_values = true)]
     pub top: Option<f64>,
     /// Missed pixels: floor (cut down to 1 mm above the stock bottom), floor:Z, or keep.
-    #[arg(long, value_name = "MODE", value_parser = parse_miss, default_value = "floor")]
+    #[arg(long, value_name = "MODE", value_parser = args::miss, default_value = "floor")]
     pub miss: Miss,
     /// Cutting mask: 8-bit grey or RGB PNG of the depth-map's size, non-zero = cut.
     #[arg(long, value_name = "PNG")]
     pub mask: Option<PathBuf>,
     /// Flute length of the tools, mm (default 3 × diameter): no pass cuts deeper below the
     /// stock top.
-    #[arg(long, value_name = "MM", value_parser = positive, allow_hyphen_values = true)]
+    #[arg(long, value_name = "MM", value_parser = args::positive, allow_hyphen_values = true)]
     pub flute: Option<f64>,
     /// Cutting feed, mm/min.
-    #[arg(long, value_name = "MM/MIN", value_parser = positive, allow_hyphen_values = true)]
+    #[arg(long, value_name = "MM/MIN", value_parser = args::positive, allow_hyphen_values = true)]
     pub feed: Option<f64>,
     /// Plunge feed, mm/min.
-    #[arg(long, value_name = "MM/MIN", value_parser = positive, allow_hyphen_values = true)]
+    #[arg(long, value_name = "MM/MIN", value_parser = args::positive, allow_hyphen_values = true)]
     pub plunge: Option<f64>,
     /// Spindle speed.
-    #[arg(long, value_name = "N", value_parser = positive, allow_hyphen_values = true)]
+    #[arg(long, value_name = "N", value_parser = args::positive, allow_hyphen_values = true)]
     pub rpm: Option<f64>,
     /// With roughing by another tool: one program with an M0 pause, or two files.
-    #[arg(long, value_name = "MODE", value_parser = parse_tool_change, default_value = "pause")]
+    #[arg(long, value_name = "MODE", value_parser = args::tool_change, default_value = "pause")]
     pub tool_change: ToolChange,
     /// Machine travel ($130,$131,$132), mm: the program must stay within −travel … 0.
-    #[arg(long, value_name = "X,Y,Z", value_parser = parse_travel)]
+    #[arg(long, value_name = "X,Y,Z", value_parser = args::positive_xyz)]
     pub travel: Option<[f64; 3]>,
     /// Output G-code (`JOB.nc`; with separate tool changes `JOB.rough.nc`, `JOB.finish.nc`).
     #[arg(long, value_name = "JOB.nc")]
@@ -81,137 +81,6 @@ pub struct ToolpathArgs {
     /// Print the summary as JSON.
     #[arg(long)]
     pub json: bool,
-}
-
-/// A parsed `--rough` value.
-#[derive(Debug, Clone, PartialEq)]
-pub struct RoughSpec {
-    pub shape: ToolShape,
-    pub stepdown: f64,
-    pub allowance: f64,
-    pub stepover: Option<f64>,
-}
-
-fn positive(s: &str) -> Result<f64, String> {
-    match s.trim().parse::<f64>() {
-        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
-        _ => Err(format!("`{s}` is not a positive number")),
-    }
-}
-
-fn finite(s: &str) -> Result<f64, String> {
-    match s.trim().parse::<f64>() {
-        Ok(v) if v.is_finite() => Ok(v),
-        _ => Err(format!("`{s}` is not a finite number")),
-    }
-}
-
-fn parse_shape(s: &str) -> Result<ToolShape, String> {
-    s.parse()
-        .map_err(|e: crate::toolpath::ToolError| e.to_string())
-}
-
-fn parse_rough(s: &str) -> Result<RoughSpec, String> {
-    let mut shape = Vec::new();
-    let (mut stepdown, mut allowance, mut stepover) = (2.0, 0.3, None);
-    for part in s.split(',') {
-        match part.split_once('=') {
-            None => shape.push(part),
-            Some((k, v)) => {
-                let num = |v: &str| -> Result<f64, String> {
-                    match v.trim().parse::<f64>() {
-                        Ok(x) if x.is_finite() && x >= 0.0 => Ok(x),
-                        _ => Err(format!("`{k}={v}` is not a number ≥ 0")),
-                    }
-                };
-                match k.trim() {
-                    "step" => stepdown = num(v)?,
-                    "leave" => allowance = num(v)?,
-                    "stepover" => stepover = Some(num(v)?),
-                    other => {
-                        return Err(format!(
-                            "unknown key `{other}` (want step=, leave=, stepover=)"
-                        ))
-                    }
-                }
-            }
-        }
-    }
-    if stepdown <= 0.0 {
-        return Err("step= must be > 0".into());
-    }
-    if stepover == Some(0.0) {
-        return Err("stepover= must be > 0".into());
-    }
-    Ok(RoughSpec {
-        shape: parse_shape(&shape.join(","))?,
-        stepdown,
-        allowance,
-        stepover,
-    })
-}
-
-fn parse_direction(s: &str) -> Result<Direction, String> {
-    match s.trim().to_ascii_lowercase().as_str() {
-        "x" => Ok(Direction::X),
-        "y" => Ok(Direction::Y),
-        "xy" => Ok(Direction::Both {
-            contact_deg: XY_CONTACT_DEG,
-        }),
-        _ => Err(format!("`{s}`: want x, y or xy")),
-    }
-}
-
-fn parse_stock(s: &str) -> Result<Stock, String> {
-    s.parse()
-        .map_err(|e: crate::toolpath::ToolpathError| e.to_string())
-}
-
-fn parse_anchor(s: &str) -> Result<Anchor, String> {
-    match s.trim().to_ascii_lowercase().replace('_', "-").as_str() {
-        "centre" | "center" => Ok(Anchor::Centre),
-        "lower-left" => Ok(Anchor::LowerLeft),
-        "lower-right" => Ok(Anchor::LowerRight),
-        "upper-left" => Ok(Anchor::UpperLeft),
-        "upper-right" => Ok(Anchor::UpperRight),
-        _ => Err(format!(
-            "`{s}`: want centre, lower-left, lower-right, upper-left or upper-right"
-        )),
-    }
-}
-
-fn parse_miss(s: &str) -> Result<Miss, String> {
-    let t = s.trim().to_ascii_lowercase();
-    if t == "keep" {
-        return Ok(Miss::Keep);
-    }
-    if t == "floor" {
-        return Ok(Miss::Floor(None));
-    }
-    match t.strip_prefix("floor:") {
-        Some(z) => Ok(Miss::Floor(Some(finite(z)?))),
-        None => Err(format!("`{s}`: want floor, floor:Z or keep")),
-    }
-}
-
-fn parse_tool_change(s: &str) -> Result<ToolChange, String> {
-    match s.trim().to_ascii_lowercase().as_str() {
-        "pause" => Ok(ToolChange::Pause),
-        "separate" => Ok(ToolChange::Separate),
-        _ => Err(format!("`{s}`: want pause or separate")),
-    }
-}
-
-fn parse_travel(s: &str) -> Result<[f64; 3], String> {
-    let v: Vec<&str> = s.split(',').collect();
-    if v.len() != 3 {
-        return Err(format!("`{s}`: want X,Y,Z"));
-    }
-    let mut out = [0.0; 3];
-    for (o, x) in out.iter_mut().zip(v) {
-        *o = positive(x)?;
-    }
-    Ok(out)
 }
 
 /// The default stock: the image's XY extent from the origin, top at 0, the surface's depth
@@ -382,16 +251,64 @@ pub fn settings(args: &ToolpathArgs, dm: &DepthMap) -> anyhow::Result<ToolpathSe
     Ok(s)
 }
 
+/// Refuses a depth-map with nothing to cut: no hit, or only entry caps (flat faces of the
+/// volume where the rays started inside material, not the surface).
+pub fn check_has_surface(dm: &DepthMap, path: &Path) -> anyhow::Result<()> {
+    if let Some(why) = super::render::empty_surface_warning(dm) {
+        bail!(
+            "{}: nothing to cut: {why}; render it again before planning",
+            path.display()
+        );
+    }
+    Ok(())
+}
+
+/// Leaves the entry caps uncut: they are where the scan was cut through material, not the
+/// surface, so they go outside the cutting mask (the stock top is kept there).
+pub fn mask_out_caps(s: &mut ToolpathSettings, dm: &DepthMap) {
+    if dm.caps() == 0 {
+        return;
+    }
+    let mask = s.mask.get_or_insert_with(|| Mask {
+        width: dm.width,
+        height: dm.height,
+        data: vec![true; dm.width * dm.height],
+    });
+    for (i, cut) in mask.data.iter_mut().enumerate() {
+        *cut &= !dm.is_cap(i);
+    }
+}
+
 /// Reads, plans and writes; returns the program (for callers that go on).
 pub fn plan_file(args: &ToolpathArgs) -> anyhow::Result<(Program, Vec<PathBuf>)> {
+    plan_file_with_progress(args, &Progress::new())
+}
+
+/// [`plan_file`], telling `progress` what is being done so the terminal is never silent.
+pub fn plan_file_with_progress(
+    args: &ToolpathArgs,
+    progress: &Progress,
+) -> anyhow::Result<(Program, Vec<PathBuf>)> {
+    args::check_output("--out", &args.out, &["nc"], "GRBL G-code (JOB.nc)")?;
+    progress.stage(format!("reading {}", args.depth.display()));
     let dm = DepthMap::read_exr(&args.depth)
         .with_context(|| format!("reading the depth-map {}", args.depth.display()))?;
-    let s = settings(args, &dm)?;
+    check_has_surface(&dm, &args.depth)?;
+    let mut s = settings(args, &dm)?;
+    mask_out_caps(&mut s, &dm);
+    progress.stage(format!(
+        "planning {} ({}x{} px)",
+        args.depth.display(),
+        dm.width,
+        dm.height
+    ));
     let prog = plan(&dm, &s).with_context(|| format!("planning {}", args.depth.display()))?;
+    progress.stage(format!("writing {}", args.out.display()));
     let base = args.out.with_extension("");
     let written = prog
         .write_files(&base)
         .with_context(|| format!("writing {}", args.out.display()))?;
+    progress.finish();
     Ok((prog, written))
 }
 

@@ -199,6 +199,7 @@ mod tests {
             height: h,
             z: (0..w * h).map(|i| z(i % w, i / w)).collect(),
             normal: vec![[0.0, 0.0, 1.0]; w * h],
+            cap: Vec::new(),
             pixel_size: 0.25,
             origin: DVec3::ZERO,
             right: DVec3::X,

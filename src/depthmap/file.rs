@@ -38,16 +38,26 @@ fn v3f(v: DVec3) -> AttributeValue {
     AttributeValue::FloatVec3((v.x as f32, v.y as f32, v.z as f32))
 }
 
-pub(super) fn write(map: &DepthMap, path: &Path) -> Result<(), DepthMapError> {
+/// `progress` is called with the fraction written so far, in [0, 1].
+pub(super) fn write(
+    map: &DepthMap,
+    path: &Path,
+    progress: &mut dyn FnMut(f64),
+) -> Result<(), DepthMapError> {
     map.validate(path)?;
 
     let column = |k: usize| map.normal.iter().map(|n| n[k]).collect::<Vec<f32>>();
-    let channels = SmallVec::from_vec(vec![
+    let mut list = vec![
         AnyChannel::new(channel::Z, FlatSamples::F32(map.z.clone())),
         AnyChannel::new(channel::NX, FlatSamples::F32(column(0))),
         AnyChannel::new(channel::NY, FlatSamples::F32(column(1))),
         AnyChannel::new(channel::NZ, FlatSamples::F32(column(2))),
-    ]);
+    ];
+    if map.caps() > 0 {
+        let flags = map.cap.iter().map(|&c| u32::from(c)).collect();
+        list.push(AnyChannel::new(channel::CAP, FlatSamples::U32(flags)));
+    }
+    let channels = SmallVec::from_vec(list);
 
     let mut attributes = LayerAttributes::default();
     let other = &mut attributes.other;
@@ -79,10 +89,14 @@ pub(super) fn write(map: &DepthMap, path: &Path) -> Result<(), DepthMapError> {
     let image = Image::from_layer(layer);
 
     crate::fsutil::write_atomic_path(path, |tmp| {
-        image.write().to_file(tmp).map_err(|e| match e {
-            exr::error::Error::Io(io) => WriteFail::Io(io),
-            other => WriteFail::Exr(other),
-        })
+        image
+            .write()
+            .on_progress(&mut *progress)
+            .to_file(tmp)
+            .map_err(|e| match e {
+                exr::error::Error::Io(io) => WriteFail::Io(io),
+                other => WriteFail::Exr(other),
+            })
     })
     .map_err(|e| match e {
         WriteFail::Io(source) => DepthMapError::Io {
@@ -213,12 +227,33 @@ pub(super) fn read(path: &Path) -> Result<DepthMap, DepthMapError> {
     let normal = (0..width * height)
         .map(|i| [nx[i], ny[i], nz[i]])
         .collect::<Vec<_>>();
+    let cap = match layer
+        .channel_data
+        .list
+        .iter()
+        .find(|c| c.name == *channel::CAP)
+    {
+        None => Vec::new(),
+        Some(found) => match &found.sample_data {
+            FlatSamples::U32(v) if v.len() == width * height => v.iter().map(|&f| f != 0).collect(),
+            _ => {
+                return Err(DepthMapError::BadChannel {
+                    path: path.to_path_buf(),
+                    name: channel::CAP,
+                    message: format!(
+                        "want one 32-bit unsigned flag per pixel ({width} x {height})"
+                    ),
+                })
+            }
+        },
+    };
 
     let map = DepthMap {
         width,
         height,
         z,
         normal,
+        cap,
         pixel_size,
         origin,
         right,

@@ -15,13 +15,24 @@
 //! with `Z` the distance in mm from the image plane to the surface along the ray (see
 //! [`DepthMap::world_hit`]). `Z = +inf` marks a ray that misses the surface.
 //!
+//! # Entry caps
+//! A ray that is already in material (value at or above the iso-value) where it enters the
+//! volume has no crossing to find: the renderer reports the entry point on the volume's face,
+//! with the face's outward normal, so the image is closed there by a flat cap that is not the
+//! surface (the scan was cut through bone, or the iso-value is below the background). Such
+//! pixels are flagged in [`DepthMap::cap`]; shading draws them as any hit, while `toolpath`
+//! treats them as unknown and leaves the stock there uncut (they are outside its cutting
+//! mask), and a depth-map whose hits are all caps is refused.
+//!
 //! # File form
-//! OpenEXR, one layer, scan lines, ZIP compression (lossless), all channels 32-bit float:
+//! OpenEXR, one layer, scan lines, ZIP compression (lossless), 32-bit float channels (and the
+//! optional `CAP` flags):
 //!
 //! | channel | meaning |
 //! |---|---|
 //! | `Z` | depth (mm), `+inf` where the ray misses |
 //! | `N.X`, `N.Y`, `N.Z` | unit normal in world axes, out of the material; zero at misses |
+//! | `CAP` | 32-bit unsigned, optional: 1 at an entry cap (see above), 0 elsewhere; written only when some pixel is a cap, and a file without it has none |
 //!
 //! Header attributes (in the layer header; a reader also finds them in the image header):
 //!
@@ -61,6 +72,9 @@ pub struct DepthMap {
     pub z: Vec<f32>,
     /// Unit normal per pixel in world axes; zero where the ray misses.
     pub normal: Vec<[f32; 3]>,
+    /// Per pixel, whether the hit is an entry cap on the volume's face rather than the surface
+    /// (module doc); empty when no pixel is one.
+    pub cap: Vec<bool>,
     /// Pixel size, mm.
     pub pixel_size: f64,
     /// World position of the centre of pixel (0, 0) on the image plane.
@@ -91,6 +105,7 @@ pub mod channel {
     pub const NX: &str = "N.X";
     pub const NY: &str = "N.Y";
     pub const NZ: &str = "N.Z";
+    pub const CAP: &str = "CAP";
 }
 
 /// How far a stored unit vector may be from length 1, or right × down from view. The file
@@ -157,15 +172,34 @@ impl DepthMap {
         })
     }
 
-    /// Number of pixels whose ray hit the surface.
+    /// Number of pixels whose ray hit (the surface, or an entry cap).
     pub fn hits(&self) -> usize {
         self.z.iter().filter(|z| z.is_finite()).count()
+    }
+
+    /// Whether pixel `i`'s hit is an entry cap (module doc).
+    pub fn is_cap(&self, i: usize) -> bool {
+        self.cap.get(i).copied().unwrap_or(false)
+    }
+
+    /// Number of hits that are entry caps.
+    pub fn caps(&self) -> usize {
+        self.cap.iter().filter(|&&c| c).count()
     }
 
     /// Writes the map as OpenEXR (module doc), atomically: on any error `path` is untouched
     /// and no temporary file is left.
     pub fn write_exr(&self, path: &Path) -> Result<(), DepthMapError> {
-        file::write(self, path)
+        file::write(self, path, &mut |_| {})
+    }
+
+    /// [`DepthMap::write_exr`], calling `progress` with the fraction written so far.
+    pub fn write_exr_with_progress(
+        &self,
+        path: &Path,
+        progress: &mut dyn FnMut(f64),
+    ) -> Result<(), DepthMapError> {
+        file::write(self, path, progress)
     }
 
     /// Reads and validates a depth-map written by [`DepthMap::write_exr`] (or any OpenEXR
@@ -263,6 +297,27 @@ fn validate_pixels(m: &DepthMap, path: &Path) -> Result<(), DepthMapError> {
             path: path.to_path_buf(),
             message: format!("{} x {} pixels overflow", m.width, m.height),
         })?;
+    if !(m.cap.is_empty() || m.cap.len() == n) {
+        return Err(DepthMapError::BadChannel {
+            path: path.to_path_buf(),
+            name: channel::CAP,
+            message: format!(
+                "{} flags for {} x {} pixels",
+                m.cap.len(),
+                m.width,
+                m.height
+            ),
+        });
+    }
+    if let Some(i) = (0..m.cap.len()).find(|&i| m.cap[i] && !m.z[i].is_finite()) {
+        return Err(DepthMapError::BadPixel {
+            path: path.to_path_buf(),
+            name: channel::CAP,
+            column: i % m.width,
+            row: i / m.width,
+            message: "flagged as an entry cap but the ray misses".into(),
+        });
+    }
     for (name, len) in [(channel::Z, m.z.len()), (channel::NX, m.normal.len())] {
         if len != n {
             return Err(DepthMapError::BadChannel {

@@ -241,6 +241,7 @@ pub fn render(
         height: cam.height,
         z: image.z,
         normal: image.normal,
+        cap: image.cap,
         pixel_size: cam.pixel,
         origin: cam.origin,
         right: cam.right,

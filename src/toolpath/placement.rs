@@ -366,6 +366,7 @@ mod tests {
             height: 6,
             z: (0..66).map(|i| 2.0 + (i % 11) as f32 * 0.1).collect(),
             normal: vec![[0.0; 3]; 66],
+            cap: Vec::new(),
             pixel_size: 0.5,
             origin: DVec3::ZERO,
             right: DVec3::X,

@@ -31,6 +31,7 @@ fn sample_map() -> DepthMap {
         height,
         z,
         normal,
+        cap: Vec::new(),
         pixel_size: 0.25,
         origin: DVec3::new(-12.5, 40.125, 300.0),
         right: DVec3::X,

@@ -180,6 +180,7 @@ fn dome(w: usize, ps: f64, radius: f64) -> DepthMap {
         height: w,
         z,
         normal: vec![[0.0, 0.0, 1.0]; w * w],
+        cap: Vec::new(),
         pixel_size: ps,
         origin: DVec3::ZERO,
         right: DVec3::X,

@@ -35,6 +35,7 @@ fn map_of(
         height,
         z,
         normal,
+        cap: Vec::new(),
         pixel_size: ps,
         origin: DVec3::ZERO,
         right: DVec3::X,

@@ -26,6 +26,7 @@ fn depthmap(w: usize, h: usize, ps: f64, z: impl Fn(usize, usize) -> f32) -> Dep
         height: h,
         z: d,
         normal: vec![[0.0, 0.0, 1.0]; w * h],
+        cap: Vec::new(),
         pixel_size: ps,
         origin: DVec3::ZERO,
         right: DVec3::X,
