@@ -185,13 +185,28 @@ pub fn verify(
     tolerance: f64,
     png: Option<&std::path::Path>,
     json: bool,
+    placement: Option<[f64; 4]>,
 ) -> Result<String, AppError> {
     if !(tolerance >= 0.0 && tolerance.is_finite()) {
         return Err(AppError::Tolerance(tolerance));
     }
     let c = HeightField::read_exr(cut)?;
-    let t = HeightField::read_exr(target)?;
-    let (report, dev) = compare(&c, &t, tolerance);
+    let (report, dev) = match HeightField::read_exr(target) {
+        Ok(t) => compare(&c, &t, tolerance),
+        Err(e) => {
+            if !crate::verify::PlacedDepthMap::is_depth_map(target) {
+                return Err(e.into());
+            }
+            let Some(p) = placement else {
+                return Err(crate::verify::VerifyError::NeedsPlacement {
+                    path: target.display().to_string(),
+                }
+                .into());
+            };
+            let t = crate::verify::PlacedDepthMap::read(target, p)?;
+            compare(&c, &t, tolerance)
+        }
+    };
     if let Some(p) = png {
         write_deviation_png(p, &dev, c.nx, c.ny, &report)?;
     }

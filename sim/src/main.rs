@@ -23,8 +23,15 @@ struct Cli {
 enum Command {
     /// Compare a cut surface with a target height field (same frame).
     Verify {
+        /// The cut surface: the EXR height field the mill writes with --cut-out.
         cut: PathBuf,
+        /// The target: a height field in the same machine frame (an EXR as --cut-out writes),
+        /// or a depth-map of `isomill render` with --placement.
         target: PathBuf,
+        /// Where the toolpath put a depth-map TARGET: X0,Y0,Z0,SCALE, the `placement:` line
+        /// of `isomill toolpath`.
+        #[arg(long, value_name = "X0,Y0,Z0,SCALE", allow_hyphen_values = true, value_parser = parse_placement)]
+        placement: Option<[f64; 4]>,
         /// Deviation allowed either way, mm.
         #[arg(long, default_value_t = 0.05)]
         tolerance: f64,
@@ -82,6 +89,18 @@ struct Serve {
     block_time: Option<f64>,
 }
 
+fn parse_placement(s: &str) -> Result<[f64; 4], String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|t| t.trim().parse::<f64>().ok().filter(|x| x.is_finite()))
+        .collect::<Option<_>>()
+        .ok_or_else(|| format!("`{s}`: want four numbers X0,Y0,Z0,SCALE"))?;
+    match v[..] {
+        [x0, y0, z0, scale] if scale > 0.0 => Ok([x0, y0, z0, scale]),
+        _ => Err(format!("`{s}`: want X0,Y0,Z0,SCALE with SCALE > 0")),
+    }
+}
+
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
@@ -91,8 +110,9 @@ fn main() -> anyhow::Result<()> {
             tolerance,
             png,
             json,
+            placement,
         }) => {
-            let out = app::verify(&cut, &target, tolerance, png.as_deref(), json)?;
+            let out = app::verify(&cut, &target, tolerance, png.as_deref(), json, placement)?;
             println!("{out}");
         }
         None => {

@@ -25,6 +25,107 @@ impl Target for HeightField {
     }
 }
 
+/// A render's depth-map placed in machine space as the toolpath placed it: pixel (c, r) of
+/// depth Z at `(x0 + s·c·ps, y0 − s·r·ps, z0 − s·Z)`, bilinear between pixel centres (the
+/// planner's target surface), nothing asked outside them or next to a missed pixel.
+#[derive(Debug, Clone)]
+pub struct PlacedDepthMap {
+    pub width: usize,
+    pub height: usize,
+    /// Pixel size × scale, mm.
+    pub step: f64,
+    pub x0: f64,
+    pub y0: f64,
+    pub z0: f64,
+    pub scale: f64,
+    /// Depths, row-major, +inf where the ray missed.
+    pub z: Vec<f32>,
+}
+
+impl PlacedDepthMap {
+    /// Whether `path` is an isomill depth-map (it carries `isomill:pixelSize`).
+    pub fn is_depth_map(path: &Path) -> bool {
+        read_depth(path).is_ok()
+    }
+
+    /// Reads the depth channel and pixel size of an isomill depth-map and places it.
+    pub fn read(path: &Path, placement: [f64; 4]) -> Result<Self, VerifyError> {
+        let (width, height, ps, z) = read_depth(path).map_err(|why| VerifyError::DepthMap {
+            path: path.display().to_string(),
+            why,
+        })?;
+        let [x0, y0, z0, scale] = placement;
+        Ok(PlacedDepthMap {
+            width,
+            height,
+            step: ps * scale,
+            x0,
+            y0,
+            z0,
+            scale,
+            z,
+        })
+    }
+}
+
+fn read_depth(path: &Path) -> Result<(usize, usize, f64, Vec<f32>), String> {
+    use exr::prelude::*;
+    let image = read()
+        .no_deep_data()
+        .largest_resolution_level()
+        .all_channels()
+        .first_valid_layer()
+        .all_attributes()
+        .from_file(path)
+        .map_err(|e| e.to_string())?;
+    let layer = &image.layer_data;
+    let key = Text::from("isomill:pixelSize");
+    let ps = match layer
+        .attributes
+        .other
+        .get(&key)
+        .or_else(|| image.attributes.other.get(&key))
+    {
+        Some(AttributeValue::F32(v)) if *v > 0.0 => *v as f64,
+        _ => return Err("no isomill:pixelSize: not a depth-map of `isomill render`".into()),
+    };
+    let z = layer
+        .channel_data
+        .list
+        .iter()
+        .find(|c| c.name == Text::from("Z"))
+        .and_then(|c| match &c.sample_data {
+            FlatSamples::F32(v) => Some(v.clone()),
+            _ => None,
+        })
+        .ok_or("no 32-bit float channel Z")?;
+    Ok((layer.size.width(), layer.size.height(), ps, z))
+}
+
+impl Target for PlacedDepthMap {
+    fn height_at(&self, x: f64, y: f64) -> Option<f64> {
+        let u = (x - self.x0) / self.step;
+        let v = (self.y0 - y) / self.step;
+        let (wmax, hmax) = ((self.width - 1) as f64, (self.height - 1) as f64);
+        if !(u >= 0.0 && v >= 0.0 && u <= wmax && v <= hmax) {
+            return None;
+        }
+        let (c, r) = (
+            (u.floor() as usize).min(self.width.saturating_sub(2)),
+            (v.floor() as usize).min(self.height.saturating_sub(2)),
+        );
+        let (fu, fv) = (u - c as f64, v - r as f64);
+        let at = |c: usize, r: usize| {
+            let z = self.z[r * self.width + c.min(self.width - 1)];
+            z.is_finite().then(|| self.z0 - self.scale * z as f64)
+        };
+        let r1 = (r + 1).min(self.height - 1);
+        let c1 = (c + 1).min(self.width - 1);
+        let (a, b, cc, d) = (at(c, r)?, at(c1, r)?, at(c, r1)?, at(c1, r1)?);
+        Some((a * (1.0 - fu) + b * fu) * (1.0 - fv) + (cc * (1.0 - fu) + d * fu) * fv)
+    }
+}
+
 /// A target given by a closure (the root crate can place a depth-map this way).
 pub struct FnTarget<F: Fn(f64, f64) -> Option<f64>>(pub F);
 
@@ -59,6 +160,13 @@ pub struct VerifyReport {
 /// Errors writing the deviation map.
 #[derive(Debug, thiserror::Error)]
 pub enum VerifyError {
+    #[error("{path}: {why}")]
+    DepthMap { path: String, why: String },
+    #[error(
+        "{path} is a depth-map of `isomill render`: pass --placement X0,Y0,Z0,SCALE as \
+         `isomill toolpath` prints it (its `placement:` line), so it can be placed in machine space"
+    )]
+    NeedsPlacement { path: String },
     #[error("{path}: encoding PNG: {source}")]
     Png {
         path: String,
@@ -232,6 +340,27 @@ pub fn write_deviation_png(
 mod tests {
     use super::*;
     use crate::stock::StockBox;
+
+    #[test]
+    fn a_placed_depth_map_is_bilinear_between_pixel_centres() {
+        let mut t = PlacedDepthMap {
+            width: 2,
+            height: 2,
+            step: 0.5,
+            x0: 10.0,
+            y0: 20.0,
+            z0: -1.0,
+            scale: 1.0,
+            z: vec![0.0, 1.0, 2.0, 3.0],
+        };
+        assert_eq!(t.height_at(10.0, 20.0), Some(-1.0));
+        assert_eq!(t.height_at(10.5, 19.5), Some(-4.0));
+        assert_eq!(t.height_at(10.25, 19.75), Some(-2.5));
+        assert_eq!(t.height_at(9.9, 20.0), None);
+        assert_eq!(t.height_at(10.0, 20.1), None);
+        t.z[3] = f32::INFINITY;
+        assert_eq!(t.height_at(10.25, 19.75), None);
+    }
 
     #[test]
     fn finds_gouge_and_excess() {

@@ -37,6 +37,7 @@ pub struct Conn {
 pub enum ClientCommand {
     /// Queue a job: a JOB.toml or a G-code file.
     Submit {
+        /// A job description (JOB.toml: a render job or a G-code job) or a G-code file.
         file: PathBuf,
         #[command(flatten)]
         conn: Conn,
@@ -73,6 +74,7 @@ pub enum ClientCommand {
     /// mill was homed (`home`) or its work zero set (`zero`) and the operator confirms with
     /// --position-confirmed.
     ResumeJob {
+        /// The job's number, as `jobs` lists it.
         id: u64,
         #[arg(long)]
         from_line: Option<u64>,
@@ -88,6 +90,7 @@ pub enum ClientCommand {
     /// Set G54 work zero at the tool's present position (G10 L20 P1), on the axes named
     /// (default all). Refused while a job streams or is held.
     Zero {
+        /// The axes to zero: any of x, y, z (default all three).
         #[arg(value_enum)]
         axes: Vec<ZeroAxis>,
         #[command(flatten)]

@@ -1,6 +1,6 @@
 //! `isomill demo`: the main job on the built-in skull phantom, everything written to one
-//! directory. The job is a list of stages run in order over shared state, so later issues add
-//! stages (toolpath, simulated milling, verification) without touching the earlier ones.
+//! directory. [`run`] is the job, one stage after another, each taking what the ones before
+//! it produced and announcing itself as it starts.
 //!
 //! The phantom: the skull at 0.8 mm isotropic voxels, scanner blur of 0.5 mm (sigma) and
 //! light seeded noise (10 HU, seed 7), so the demo shows a CT-like surface and is the same on
@@ -32,80 +32,77 @@ pub fn demo_spec() -> PhantomSpec {
     }
 }
 
-/// What the stages pass along.
-pub struct Demo {
-    pub out: PathBuf,
-    pub phantom: Option<Phantom>,
-    pub depth: Option<(DepthMap, RenderStats)>,
-    /// Summary lines, printed at the end.
-    pub summary: Vec<String>,
-    /// The milling job (toolpath stage).
-    pub job: Option<super::demo_job::Job>,
-    /// The simulated cut and its simulated run time, s (cut stage).
-    pub cut: Option<(isomill_sim::stock::HeightField, f64)>,
-}
-
-impl Demo {
-    pub(crate) fn phantom(&self) -> anyhow::Result<&Phantom> {
-        self.phantom
-            .as_ref()
-            .context("no phantom: the `phantom` stage must run first")
-    }
-    fn depth(&self) -> anyhow::Result<&DepthMap> {
-        self.depth
-            .as_ref()
-            .map(|d| &d.0)
-            .context("no depth-map: the `render` stage must run first")
-    }
-}
-
-pub type Stage = (&'static str, fn(&mut Demo) -> anyhow::Result<()>);
-
-/// The demo's stages, in order.
-pub const STAGES: &[Stage] = &[
-    ("phantom", stage_phantom),
-    ("render", stage_render),
-    ("depth-map", stage_depth_exr),
-    ("shading", stage_shading),
-    ("toolpath", super::demo_job::stage_toolpath),
-    ("cut", super::demo_job::stage_cut),
-    ("verify", super::demo_job::stage_verify),
-    ("charts", stage_charts),
+/// The demo's stages, in the order [`run`] runs them, with what each does (printed as it
+/// starts, so the screen is never blank).
+pub const STAGES: [(&str, &str); 7] = [
+    (
+        "phantom",
+        "building the skull phantom (0.8 mm voxels, blur, seeded noise)",
+    ),
+    (
+        "render",
+        "ray-casting its depth-map (B-spline, exact search to 1 µm)",
+    ),
+    ("images", "writing depth.exr and the two shadings"),
+    ("toolpath", "rendering the job's window and planning job.nc"),
+    (
+        "cut",
+        "milling job.nc on the simulated mill through the daemon",
+    ),
+    ("verify", "comparing the cut with the depth-map"),
+    ("charts", "running the quick render and toolpath benches"),
 ];
 
+/// Prints stage `k`'s start line.
+fn starting(k: usize) -> anyhow::Result<()> {
+    let (name, what) = STAGES[k];
+    outln!("[{}/{}] {name}: {what} …", k + 1, STAGES.len());
+    Ok(())
+}
+
 pub fn run(args: DemoArgs) -> anyhow::Result<()> {
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("creating the output directory {}", args.out.display()))?;
-    let mut demo = Demo {
-        out: args.out,
-        phantom: None,
-        depth: None,
-        summary: Vec::new(),
-        job: None,
-        cut: None,
-    };
-    for (name, stage) in STAGES {
-        let t0 = Instant::now();
-        stage(&mut demo).with_context(|| format!("demo stage `{name}`"))?;
-        tracing::info!(
-            stage = name,
-            seconds = t0.elapsed().as_secs_f64(),
-            "demo stage done"
-        );
-    }
-    outln!("isomill demo → {}", demo.out.display());
-    for line in &demo.summary {
+    let out = args.out;
+    std::fs::create_dir_all(&out)
+        .with_context(|| format!("creating the output directory {}", out.display()))?;
+    outln!(
+        "isomill demo: a skull phantom from CT-like data to a verified simulated cut, into {}",
+        out.display()
+    );
+    let mut summary = Vec::new();
+    let t0 = Instant::now();
+
+    starting(0)?;
+    let phantom = stage_phantom(&mut summary);
+    starting(1)?;
+    let (depth, _stats) = stage_render(&phantom, &mut summary)?;
+    starting(2)?;
+    stage_images(&depth, &out, &mut summary)?;
+    starting(3)?;
+    let job = super::demo_job::stage_toolpath(&phantom, &out, &mut summary)?;
+    starting(4)?;
+    let cut = super::demo_job::stage_cut(&job, &out, &mut summary)?;
+    starting(5)?;
+    super::demo_job::stage_verify(&job, &cut, &out, &mut summary)?;
+    starting(6)?;
+    stage_charts(&out, &mut summary)?;
+
+    outln!(
+        "isomill demo → {} ({:.1} s)",
+        out.display(),
+        t0.elapsed().as_secs_f64()
+    );
+    for line in &summary {
         outln!("  {line}");
     }
     Ok(())
 }
 
-fn stage_phantom(demo: &mut Demo) -> anyhow::Result<()> {
+fn stage_phantom(summary: &mut Vec<String>) -> Phantom {
     let spec = demo_spec();
     let t0 = Instant::now();
     let p = build(&spec);
     let d = p.volume.dims();
-    demo.summary.push(format!(
+    summary.push(format!(
         "phantom: {} {}x{}x{} voxels at {:?} mm, blur {} mm, noise {} HU (seed {}), iso {} ({:.2} s)",
         spec.kind,
         d[0],
@@ -118,8 +115,7 @@ fn stage_phantom(demo: &mut Demo) -> anyhow::Result<()> {
         p.iso,
         t0.elapsed().as_secs_f64()
     ));
-    demo.phantom = Some(p);
-    Ok(())
+    p
 }
 
 pub fn demo_settings(iso: f32) -> RenderSettings {
@@ -132,8 +128,7 @@ pub fn demo_settings(iso: f32) -> RenderSettings {
     }
 }
 
-fn stage_render(demo: &mut Demo) -> anyhow::Result<()> {
-    let p = demo.phantom()?;
+fn stage_render(p: &Phantom, summary: &mut Vec<String>) -> anyhow::Result<(DepthMap, RenderStats)> {
     let settings = demo_settings(p.iso);
     let (dm, stats) = render(&p.volume, &settings, None).context("rendering the depth-map")?;
     if stats.hits == 0 {
@@ -147,7 +142,7 @@ fn stage_render(demo: &mut Demo) -> anyhow::Result<()> {
     } else {
         "rate not measured".into()
     };
-    demo.summary.push(format!(
+    summary.push(format!(
         "render: {}x{} px at {} mm, {} rays, {} hits, {:.3} s, {rate} ({}, {}, tolerance {} mm, view {})",
         dm.width,
         dm.height,
@@ -160,21 +155,15 @@ fn stage_render(demo: &mut Demo) -> anyhow::Result<()> {
         settings.tolerance_mm,
         settings.view
     ));
-    demo.depth = Some((dm, stats));
-    Ok(())
+    Ok((dm, stats))
 }
 
-fn stage_depth_exr(demo: &mut Demo) -> anyhow::Result<()> {
-    let path = demo.out.join("depth.exr");
-    write_depth_exr(demo.depth()?, &path)?;
-    demo.summary.push(format!("depth-map: {}", path.display()));
-    Ok(())
-}
-
-fn stage_shading(demo: &mut Demo) -> anyhow::Result<()> {
-    let written = write_shadings(demo.depth()?, &demo.out)?;
-    for p in written {
-        demo.summary.push(format!("shaded: {}", p.display()));
+fn stage_images(dm: &DepthMap, out: &Path, summary: &mut Vec<String>) -> anyhow::Result<()> {
+    let path = out.join("depth.exr");
+    write_depth_exr(dm, &path)?;
+    summary.push(format!("depth-map: {}", path.display()));
+    for p in write_shadings(dm, out)? {
+        summary.push(format!("shaded: {}", p.display()));
     }
     Ok(())
 }
@@ -206,8 +195,8 @@ fn write_shadings(dm: &DepthMap, dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
 
 /// The speed/accuracy charts, from the benches' quick plans (seconds, not the targets'
 /// cases: `isomill bench render` and `bench toolpath` without `--quick` give those).
-fn stage_charts(demo: &mut Demo) -> anyhow::Result<()> {
-    let dir = demo.out.join("charts");
+fn stage_charts(out: &Path, summary: &mut Vec<String>) -> anyhow::Result<()> {
+    let dir = out.join("charts");
     let mut log = Vec::new();
     let t0 = Instant::now();
     let (_, render_summary) =
@@ -224,14 +213,34 @@ fn stage_charts(demo: &mut Demo) -> anyhow::Result<()> {
     let log_path = dir.join("bench.log");
     crate::fsutil::write_atomic(&log_path, |w| std::io::Write::write_all(w, &log))
         .with_context(|| format!("writing {}", log_path.display()))?;
-    demo.summary.push(format!(
+    summary.push(format!(
         "charts: {} (depth error against render time), {} (scallop target against run time \
          and deviation), quick plans, {:.1} s; tables and log beside them",
         dir.join("render.png").display(),
         dir.join("toolpath.png").display(),
         t0.elapsed().as_secs_f64()
     ));
+    let failed = failed_targets(&render_summary, &toolpath_summary);
+    if failed.is_empty() {
+        summary.push("charts: no figure judged against a target failed it".into());
+    }
+    for line in failed {
+        summary.push(format!("charts: TARGET NOT MET: {line}"));
+    }
     Ok(())
+}
+
+/// The lines of the benches' summaries that report a target not met.
+fn failed_targets(render: &str, toolpath: &str) -> Vec<String> {
+    render
+        .lines()
+        .chain(toolpath.lines())
+        .filter(|l| {
+            let l = l.to_ascii_lowercase();
+            l.contains("not met") || l.contains("fail")
+        })
+        .map(|l| l.trim().to_string())
+        .collect()
 }
 
 #[cfg(test)]
@@ -239,43 +248,22 @@ mod tests {
     use super::*;
 
     #[test]
-    fn stages_are_unique_and_ordered() {
-        let names: Vec<&str> = STAGES.iter().map(|s| s.0).collect();
-        assert_eq!(
-            names,
-            [
-                "phantom",
-                "render",
-                "depth-map",
-                "shading",
-                "toolpath",
-                "cut",
-                "verify",
-                "charts"
-            ]
-        );
+    fn stage_names_are_unique() {
+        let mut names: Vec<&str> = STAGES.iter().map(|s| s.0).collect();
+        names.sort_unstable();
+        names.dedup();
+        assert_eq!(names.len(), STAGES.len());
     }
 
     #[test]
-    fn stages_refuse_missing_inputs_clearly() {
-        let mut demo = Demo {
-            out: PathBuf::from("unused"),
-            phantom: None,
-            depth: None,
-            summary: Vec::new(),
-            job: None,
-            cut: None,
-        };
-        let e = stage_render(&mut demo).unwrap_err();
-        assert!(e.to_string().contains("`phantom` stage"), "{e}");
-        let e = stage_shading(&mut demo).unwrap_err();
-        assert!(e.to_string().contains("`render` stage"), "{e}");
-        let e = super::super::demo_job::stage_toolpath(&mut demo).unwrap_err();
-        assert!(e.to_string().contains("`phantom` stage"), "{e}");
-        let e = super::super::demo_job::stage_cut(&mut demo).unwrap_err();
-        assert!(e.to_string().contains("`toolpath` stage"), "{e}");
-        let e = super::super::demo_job::stage_verify(&mut demo).unwrap_err();
-        assert!(e.to_string().contains("`toolpath` stage"), "{e}");
+    fn a_failed_target_reaches_the_summary() {
+        let render = "depth error: fine\nspeed: 1.2 M rays/s, target 1 M: met\n";
+        let toolpath = "CL surface 1024×1024: 0.3 s, target 0.2 s: NOT met; tight 0.1 s\n";
+        assert_eq!(
+            failed_targets(render, toolpath),
+            ["CL surface 1024×1024: 0.3 s, target 0.2 s: NOT met; tight 0.1 s"]
+        );
+        assert!(failed_targets(render, "all met\n").is_empty());
     }
 
     #[test]

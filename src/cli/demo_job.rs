@@ -18,7 +18,9 @@ use std::time::Instant;
 
 use anyhow::{bail, Context as _};
 
-use super::demo::{demo_settings, Demo};
+use std::path::Path;
+
+use super::demo::demo_settings;
 use super::toolpath::hms;
 use crate::cutcheck::CutTarget;
 use crate::daemon::config::MachineSettings;
@@ -53,12 +55,10 @@ pub struct Job {
     pub render_seconds: f64,
 }
 
-impl Demo {
-    fn job(&self) -> anyhow::Result<&Job> {
-        self.job
-            .as_ref()
-            .context("no job: the `toolpath` stage must run first")
-    }
+/// What the cut stage hands on: the simulated cut and its starvation-free run time, s.
+pub struct Cut {
+    pub field: isomill_sim::stock::HeightField,
+    pub run_seconds: f64,
 }
 
 /// The job's settings: stock under the region (its XY extent, 3 mm below the lowest point).
@@ -91,8 +91,11 @@ pub fn to_machine(s: &mut ToolpathSettings, m: &MachineSettings) -> anyhow::Resu
     Ok(())
 }
 
-pub fn stage_toolpath(demo: &mut Demo) -> anyhow::Result<()> {
-    let p = demo.phantom()?;
+pub fn stage_toolpath(
+    p: &crate::volume::phantom::Phantom,
+    out: &Path,
+    summary: &mut Vec<String>,
+) -> anyhow::Result<Job> {
     let half = |a: (f64, f64)| a.0.abs().max(a.1.abs());
     let side = |a: (f64, f64)| (2.0 * half(a) / ROI_PIXEL_MM).ceil() as usize + 3;
     let mut rs = demo_settings(p.iso);
@@ -105,12 +108,12 @@ pub fn stage_toolpath(demo: &mut Demo) -> anyhow::Result<()> {
     to_machine(&mut s, &MACHINE)?;
     let t0 = Instant::now();
     let program = plan(&dm, &s).context("planning the job")?;
-    let path = demo.out.join("job.nc");
+    let path = out.join("job.nc");
     let written = program
         .write_files(&path.with_extension(""))
         .with_context(|| format!("writing {}", path.display()))?;
     let sum = &program.summary;
-    demo.summary.push(format!(
+    summary.push(format!(
         "toolpath: {} ({}x{} px at {} mm, x {:?} y {:?} mm; ball 3 mm, scallop {:.3} mm, \
          tolerance {} mm, refine {}): {} lines, {} bytes, estimated {}, planned in {:.2} s",
         written
@@ -131,19 +134,17 @@ pub fn stage_toolpath(demo: &mut Demo) -> anyhow::Result<()> {
         hms(sum.estimated_seconds),
         t0.elapsed().as_secs_f64()
     ));
-    demo.job = Some(Job {
+    Ok(Job {
         depth: dm,
         settings: s,
         program,
         render_seconds: stats.seconds,
-    });
-    Ok(())
+    })
 }
 
-pub fn stage_cut(demo: &mut Demo) -> anyhow::Result<()> {
-    let job = demo.job()?;
+pub fn stage_cut(job: &Job, out: &Path, summary: &mut Vec<String>) -> anyhow::Result<Cut> {
     let st = &job.settings.stock;
-    let mut cfg = isomill_sim::SimConfig::new(demo.out.join("mill.pty"));
+    let mut cfg = isomill_sim::SimConfig::new(out.join("mill.pty"));
     cfg.time_scale = 0.0;
     cfg.machine.stock = Some(isomill_sim::stock::StockBox {
         min: st.min,
@@ -153,7 +154,7 @@ pub fn stage_cut(demo: &mut Demo) -> anyhow::Result<()> {
     cfg.machine.tool = isomill_sim::tool::Tool::Ball {
         d: job.settings.tool.shape.diameter(),
     };
-    let cut_path = demo.out.join("cut.exr");
+    let cut_path = out.join("cut.exr");
     cfg.cut_out = Some(cut_path.clone());
     // The starvation-free simulated run time: the same program in memory, where the sender
     // is never slower than the mill. Over the pty in fast mode the mill's clock jumps ahead
@@ -171,10 +172,10 @@ pub fn stage_cut(demo: &mut Demo) -> anyhow::Result<()> {
         );
     }
     let run = super::demo_daemon::run_gcode_job(
-        &demo.out.join("job.nc"),
+        &out.join("job.nc"),
         sim.link(),
         &MACHINE,
-        &demo.out.join("daemon"),
+        &out.join("daemon"),
     )
     .with_context(|| {
         format!(
@@ -194,10 +195,9 @@ pub fn stage_cut(demo: &mut Demo) -> anyhow::Result<()> {
         );
     }
     let stages: Vec<String> = run.stages.iter().map(|s| s.to_string()).collect();
-    demo.summary.push(format!(
+    summary.push(format!(
         "cut: {} (daemon job {}: {}; {} lines acked, {} executed, streamed by its serial link \
-         over {}, fast clock: {:.1} s wall, mill clock {} (planner starved by the pty); in \
-         memory: run time {}; {:.0} mm³ removed; journal in {})",
+         over {}, fast clock: {:.1} s wall; {:.0} mm³ removed; journal in {})",
         cut_path.display(),
         run.job.id,
         stages.join(" → "),
@@ -205,26 +205,36 @@ pub fn stage_cut(demo: &mut Demo) -> anyhow::Result<()> {
         run.job.executed_line,
         pts.display(),
         run.wall_seconds,
-        hms(sim_seconds),
-        hms(run_seconds),
         stats.map_or(0.0, |c| c.removed_volume),
         run.data_dir.display()
     ));
-    demo.cut = Some((cut, run_seconds));
-    Ok(())
+    summary.push(format!(
+        "clock: the program runs {} on the mill fed without pause (in memory), against {} \
+         estimated; the mill's own clock over the pty says {} because at the fast clock the \
+         sender cannot keep its planner full, so it waits between moves",
+        hms(run_seconds),
+        hms(job.program.summary.estimated_seconds),
+        hms(sim_seconds)
+    ));
+    Ok(Cut {
+        field: cut,
+        run_seconds,
+    })
 }
 
-pub fn stage_verify(demo: &mut Demo) -> anyhow::Result<()> {
-    let job = demo.job()?;
-    let (cut, sim_seconds) = demo
-        .cut
-        .as_ref()
-        .context("no cut: the `cut` stage must run first")?;
+pub fn stage_verify(
+    job: &Job,
+    cut: &Cut,
+    out: &Path,
+    summary: &mut Vec<String>,
+) -> anyhow::Result<()> {
+    let (sim_seconds, cut) = (&cut.run_seconds, &cut.field);
     let target = CutTarget::new(&job.depth, &job.settings)?;
     let tol = job.settings.tolerance;
     let (check, dev) = target.check(cut, tol);
-    let png = demo.out.join("deviation.png");
-    isomill_sim::verify::write_deviation_png(&png, &dev, cut.nx, cut.ny, &check.all)?;
+    let png = out.join("deviation.png");
+    crate::cutcheck::picture::write_png(&png, &dev, cut, &check.all)
+        .with_context(|| format!("writing {}", png.display()))?;
     let sum = &job.program.summary;
     let lines = [
         format!(
@@ -248,6 +258,6 @@ pub fn stage_verify(demo: &mut Demo) -> anyhow::Result<()> {
             check.reachable.excess_p95
         ),
     ];
-    demo.summary.extend(lines);
+    summary.extend(lines);
     Ok(())
 }

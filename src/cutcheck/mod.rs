@@ -16,6 +16,7 @@
 //! [`stream`] runs a program through the protocol's streamer into the simulated mill, in
 //! memory or over its pseudo-terminal.
 
+pub mod picture;
 pub mod stream;
 
 use isomill_sim::stock::HeightField;

@@ -334,3 +334,41 @@ fn failed_write_leaves_no_temporary_and_keeps_the_old_file() {
     assert_eq!(DepthMap::read_exr(&path).unwrap(), sample_map());
     assert!(temp_files(dir.path()).is_empty());
 }
+
+#[test]
+fn entry_cap_flags_round_trip_and_must_be_hits() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("caps.exr");
+    let (w, h) = (3, 2);
+    let map = isomill::depthmap::DepthMap {
+        width: w,
+        height: h,
+        z: vec![0.0, 1.0, f32::INFINITY, 2.0, 0.0, 0.0],
+        normal: vec![[0.0, 0.0, 1.0]; w * h],
+        cap: vec![true, false, false, false, true, true],
+        pixel_size: 0.5,
+        origin: glam::DVec3::ZERO,
+        right: glam::DVec3::X,
+        down: glam::DVec3::NEG_Y,
+        view: glam::DVec3::NEG_Z,
+        iso: 0.0,
+        interpolant: "bspline".into(),
+        tolerance: 0.001,
+    };
+    map.write_exr(&path).unwrap();
+    let back = isomill::depthmap::DepthMap::read_exr(&path).unwrap();
+    assert_eq!(back, map);
+    assert_eq!(back.caps(), 3);
+    let mut bad = map.clone();
+    bad.cap[2] = true;
+    let e = bad.write_exr(&path).unwrap_err().to_string();
+    assert!(e.contains("CAP") && e.contains("column 2, row 0"), "{e}");
+    // A map without caps writes no CAP channel and reads back with none.
+    let mut plain = map;
+    plain.cap = Vec::new();
+    plain.write_exr(&path).unwrap();
+    assert_eq!(
+        isomill::depthmap::DepthMap::read_exr(&path).unwrap().caps(),
+        0
+    );
+}

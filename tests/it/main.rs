@@ -18,6 +18,7 @@ mod daemon_serial;
 mod daemon_sim;
 mod depthmap;
 mod e2e;
+mod first_hour;
 mod phantom;
 mod render;
 mod render_cli;

@@ -32,7 +32,7 @@ fn verify_reports_gouge_excess_and_writes_png() {
     );
     cut.write_exr(&cp).unwrap();
     target.write_exr(&tp).unwrap();
-    let json = app::verify(&cp, &tp, 0.05, Some(&png), true).unwrap();
+    let json = app::verify(&cp, &tp, 0.05, Some(&png), true, None).unwrap();
     let v: serde_json::Value = serde_json::from_str(&json).unwrap();
     let f = |k: &str| v[k].as_f64().unwrap();
     assert!((f("max_gouge") - 0.2).abs() < 1e-5, "{json}");
@@ -59,6 +59,6 @@ fn verify_reports_gouge_excess_and_writes_png() {
     assert!(px(95, 50)[2] < 100);
     assert_eq!(px(50, 50), [255, 255, 255]);
     // Bad input is a typed error naming the file.
-    let e = app::verify(&dir.path().join("nope.exr"), &tp, 0.05, None, false).unwrap_err();
+    let e = app::verify(&dir.path().join("nope.exr"), &tp, 0.05, None, false, None).unwrap_err();
     assert!(e.to_string().contains("nope.exr"), "{e}");
 }
