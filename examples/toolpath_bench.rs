@@ -51,6 +51,7 @@ fn plan(n: usize) {
         height: n,
         z,
         normal: vec![[0.0; 3]; n * n],
+        cap: Vec::new(),
         pixel_size: 0.1,
         origin: glam::DVec3::ZERO,
         right: glam::DVec3::X,

@@ -93,7 +93,7 @@ fn read_depth(path: &Path) -> Result<(usize, usize, f64, Vec<f32>), String> {
         .channel_data
         .list
         .iter()
-        .find(|c| c.name == Text::from("Z"))
+        .find(|c| c.name == *"Z")
         .and_then(|c| match &c.sample_data {
             FlatSamples::F32(v) => Some(v.clone()),
             _ => None,
@@ -117,7 +117,7 @@ impl Target for PlacedDepthMap {
         let (fu, fv) = (u - c as f64, v - r as f64);
         let at = |c: usize, r: usize| {
             let z = self.z[r * self.width + c.min(self.width - 1)];
-            z.is_finite().then(|| self.z0 - self.scale * z as f64)
+            z.is_finite().then_some(self.z0 - self.scale * z as f64)
         };
         let r1 = (r + 1).min(self.height - 1);
         let c1 = (c + 1).min(self.width - 1);

@@ -24,6 +24,9 @@ pub struct Image {
     pub hits: u64,
 }
 
+/// One tile's depths, normals and entry-cap flags, in its own row-major order.
+type Tile = (Vec<f32>, Vec<[f32; 3]>, Vec<bool>);
+
 /// Casts every pixel of `camera` (call inside the render's thread pool).
 pub fn render_tiles(
     scene: &Scene,
@@ -33,7 +36,7 @@ pub fn render_tiles(
     let (w, h) = (camera.width, camera.height);
     let (tw, th) = (w.div_ceil(TILE), h.div_ceil(TILE));
     let done = AtomicU64::new(0);
-    let tiles: Vec<(Vec<f32>, Vec<[f32; 3]>, Vec<bool>)> = (0..tw * th)
+    let tiles: Vec<Tile> = (0..tw * th)
         .into_par_iter()
         .map(|tile| {
             let (c0, r0) = ((tile % tw) * TILE, (tile / tw) * TILE);

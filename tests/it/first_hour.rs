@@ -171,7 +171,7 @@ fn entry_caps_are_flagged_and_left_uncut() {
     );
     isomill::cli::toolpath::mask_out_caps(&mut s_, &dm);
     let mask = s_.mask.unwrap();
-    assert!((0..dm.z.len()).all(|i| mask.data[i] == !dm.is_cap(i)));
+    assert!((0..dm.z.len()).all(|i| mask.data[i] != dm.is_cap(i)));
 
     // A depth-map of caps only holds no surface: toolpath refuses it and writes nothing.
     let mut all_caps = dm.clone();
