@@ -177,17 +177,10 @@ impl HeightField {
     /// Read a height-field EXR written by [`HeightField::write_exr`].
     pub fn read_exr(path: &Path) -> std::result::Result<Self, HeightFieldIoError> {
         let p = path.display().to_string();
-        let image = read()
-            .no_deep_data()
-            .largest_resolution_level()
-            .all_channels()
-            .first_valid_layer()
-            .all_attributes()
-            .from_file(path)
-            .map_err(|source| HeightFieldIoError::Exr {
-                path: p.clone(),
-                source,
-            })?;
+        let image = read_first_layer(path).map_err(|source| HeightFieldIoError::Exr {
+            path: p.clone(),
+            source,
+        })?;
         let fmt = |why: &str| HeightFieldIoError::Format {
             path: p.clone(),
             why: why.to_string(),
@@ -229,6 +222,19 @@ impl HeightField {
             heights,
         })
     }
+}
+
+/// The first valid layer of an EXR file, every channel and attribute, flat samples.
+pub(crate) fn read_first_layer(
+    path: &Path,
+) -> exr::error::Result<Image<Layer<AnyChannels<FlatSamples>>>> {
+    read()
+        .no_deep_data()
+        .largest_resolution_level()
+        .all_channels()
+        .first_valid_layer()
+        .all_attributes()
+        .from_file(path)
 }
 
 #[cfg(test)]

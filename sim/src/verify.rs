@@ -70,14 +70,7 @@ impl PlacedDepthMap {
 
 fn read_depth(path: &Path) -> Result<(usize, usize, f64, Vec<f32>), String> {
     use exr::prelude::*;
-    let image = read()
-        .no_deep_data()
-        .largest_resolution_level()
-        .all_channels()
-        .first_valid_layer()
-        .all_attributes()
-        .from_file(path)
-        .map_err(|e| e.to_string())?;
+    let image = crate::stock::read_first_layer(path).map_err(|e| e.to_string())?;
     let layer = &image.layer_data;
     let key = Text::from("isomill:pixelSize");
     let ps = match layer
