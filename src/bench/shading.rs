@@ -437,6 +437,7 @@ mod tests {
             height: h,
             z,
             normal: vec![n.as_vec3().to_array(); w * h],
+            cap: Vec::new(),
             pixel_size: 0.5,
             origin: DVec3::ZERO,
             right: DVec3::X,

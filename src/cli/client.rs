@@ -35,6 +35,7 @@ pub struct Conn {
 pub enum ClientCommand {
     /// Queue a job: a JOB.toml or a G-code file.
     Submit {
+        /// A job description (JOB.toml: a render job or a G-code job) or a G-code file.
         file: PathBuf,
         #[command(flatten)]
         conn: Conn,
@@ -71,6 +72,7 @@ pub enum ClientCommand {
     /// mill was homed (`home`) or its work zero set (`zero`) and the operator confirms with
     /// --position-confirmed.
     ResumeJob {
+        /// The job's number, as `jobs` lists it.
         id: u64,
         #[arg(long)]
         from_line: Option<u64>,
@@ -86,6 +88,7 @@ pub enum ClientCommand {
     /// Set G54 work zero at the tool's present position (G10 L20 P1), on the axes named
     /// (default all). Refused while a job streams or is held.
     Zero {
+        /// The axes to zero: any of x, y, z (default all three).
         #[arg(value_enum)]
         axes: Vec<ZeroAxis>,
         #[command(flatten)]
@@ -128,6 +131,14 @@ fn connect(c: &Conn) -> anyhow::Result<Client> {
         .clone()
         .or_else(|| std::env::var_os("ISOMILL_SOCKET").map(PathBuf::from))
         .unwrap_or_else(|| PathBuf::from(DEFAULT_SOCKET));
+    if !path.exists() {
+        anyhow::bail!(
+            "no daemon at {}: start one with `isomill serve --config isomill.toml` (its [api] \
+             socket is the path to pass), or point at a running one with --socket PATH or \
+             $ISOMILL_SOCKET",
+            path.display()
+        );
+    }
     Ok(Client::unix(&path)?)
 }
 

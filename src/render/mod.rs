@@ -276,6 +276,7 @@ pub fn render_within(
         height: cam.height,
         z: image.z,
         normal: image.normal,
+        cap: image.cap,
         pixel_size: cam.pixel,
         origin: cam.origin,
         right: cam.right,
