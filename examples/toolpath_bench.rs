@@ -5,7 +5,8 @@
 //! `cargo run --release --example toolpath_bench plan [size]`: a whole plan (roughing flat:6,
 //! finishing ball:6, tolerance 0.01) of a synthetic relief.
 
-use isomill::toolpath::{bench_cl_surface, Kernel};
+use isomill::bench::cl_surface::bench_cl_surface;
+use isomill::toolpath::Kernel;
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();

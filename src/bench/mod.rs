@@ -5,6 +5,7 @@
 //! are unit-tested; [`render::run`] strings them together around the renderer.
 
 pub mod chart;
+pub mod cl_surface;
 pub mod cpu;
 pub mod csv;
 pub mod misses;

@@ -4,7 +4,9 @@
 //!
 //! The sweep plans a region of interest on the skull's vault (the demo's), streams each
 //! program through the protocol's streamer into the in-memory mill, and checks the cut with
-//! [`crate::cutcheck`]. Measured, never asserted.
+//! [`crate::cutcheck`]. Two whole plans are timed phase by phase: the demo's whole
+//! depth-map at the command's default settings, and a large deep, steep synthetic surface.
+//! Measured, never asserted.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -18,11 +20,32 @@ use crate::cutcheck::stream::{stream_in_memory, StreamError};
 use crate::cutcheck::CutTarget;
 use crate::depthmap::DepthMap;
 use crate::render::{render, Interpolant, RenderSettings, Search};
-use crate::toolpath::{bench_cl_surface, plan, Kernel, Stock, Tool, ToolShape, ToolpathSettings};
+use super::cl_surface::{bench_cl_surface, BenchReport};
+use crate::toolpath::{
+    met_tolerance, plan, plan_timed, tolerance_for_scallop, Kernel, Stock, Tool, ToolShape,
+    ToolpathSettings,
+};
 use crate::volume::phantom::{build, PhantomKind, PhantomSpec};
 
-/// The issue's target for a 1024² CL surface with a 6 mm ball at 0.1 mm on 2 cores, s.
+/// The target for a 1024² CL surface with a 6 mm ball at 0.1 mm on 2 cores, s.
 pub const CL_TARGET_SECONDS: f64 = 0.2;
+
+/// Targets for the whole plans on 2 cores, s: the demo's whole depth-map at the default
+/// settings, and the steep surface at [`STEEP_SIZE`].
+pub const DEMO_PLAN_TARGET_SECONDS: f64 = 10.0;
+pub const STEEP_PLAN_TARGET_SECONDS: f64 = 30.0;
+pub const STEEP_SIZE: usize = 1000;
+
+/// A whole plan to time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum PlanCase {
+    /// The demo's phantom and render, the whole depth-map, the command's defaults for
+    /// `--tool ball:3` (with the flute the refusal names).
+    DemoDepthMap,
+    /// A `size`² depth-map at 0.1 mm of a dome 40 mm high whose walls turn vertical, 6 mm
+    /// ball, scallop 0.02 mm.
+    Steep { size: usize },
+}
 
 #[derive(Debug, Error)]
 pub enum ToolpathBenchError {
@@ -58,6 +81,7 @@ pub struct ToolpathPlan {
     pub pixel_mm: f64,
     pub voxel_mm: f64,
     pub refine: usize,
+    pub plans: Vec<PlanCase>,
 }
 
 impl ToolpathPlan {
@@ -70,6 +94,10 @@ impl ToolpathPlan {
             pixel_mm: 0.2,
             voxel_mm: 1.0,
             refine: 1,
+            plans: vec![
+                PlanCase::DemoDepthMap,
+                PlanCase::Steep { size: STEEP_SIZE },
+            ],
         }
     }
 
@@ -83,6 +111,7 @@ impl ToolpathPlan {
             pixel_mm: 0.25,
             voxel_mm: 2.0,
             refine: 1,
+            plans: Vec::new(),
         }
     }
 }
@@ -168,7 +197,7 @@ pub fn region_settings(dm: &DepthMap, refine: usize) -> ToolpathSettings {
 }
 
 /// The f32 kernel's stated margin and the excess over the exact f64 result it measured.
-fn margin_note(r: &crate::toolpath::BenchReport) -> String {
+fn margin_note(r: &BenchReport) -> String {
     match (r.margin_mm, r.over_f64_min, r.over_f64_max) {
         (Some(m), Some(lo), Some(hi)) => format!(
             "; f32 kernel: {lo:.1e}..{hi:.1e} mm over the f64 result (bound 0..{:.1e})",
@@ -176,19 +205,6 @@ fn margin_note(r: &crate::toolpath::BenchReport) -> String {
         ),
         _ => "; exact f64 kernel".into(),
     }
-}
-
-/// Tolerance for a scallop target with a quarter of it for simplification (as
-/// `isomill toolpath --scallop` chooses).
-fn tolerance_for(scallop: f64) -> f64 {
-    for d in 0..=6 {
-        let q = 10f64.powi(-d);
-        let t = (scallop + q) / 0.75;
-        if q <= t / 2.0 && (d == 0 || 10f64.powi(-(d - 1)) > t / 2.0) {
-            return t;
-        }
-    }
-    scallop / 0.75
 }
 
 /// One sweep point: scallop target, estimated s, simulated s, lines, excess p95 where the
@@ -210,8 +226,7 @@ pub fn run(
     let ball6 = ToolShape::Ball { d: 6.0 };
     let cl = bench_cl_surface(p.cl_size, 0.1, &ball6, Kernel::Auto);
     summary += &format!(
-        "CL surface {n}×{n}, ball 6 mm, 0.1 mm pixels, {} threads: {:.3} s (cpu {}), target {} s: {}; \
-         tight bound {:.3} s more{}\n",
+        "CL surface {n}×{n}, ball 6 mm, 0.1 mm pixels, {} threads: {:.3} s (cpu {}), target {} s: {}{}\n",
         cl.threads,
         cl.seconds,
         cl.cpu_seconds.map_or("n/a".into(), |c| format!("{c:.3} s")),
@@ -223,7 +238,6 @@ pub fn run(
         } else {
             "NOT met"
         },
-        cl.tight_seconds,
         margin_note(&cl),
         n = cl.size,
     );
@@ -276,7 +290,7 @@ pub fn run(
     let mut rows: Vec<Row> = Vec::new();
     for &sc in &p.scallops {
         let mut s = region_settings(&dm, p.refine);
-        s.tolerance = tolerance_for(sc);
+        s.tolerance = tolerance_for_scallop(sc, s.simplify_share);
         let t0 = Instant::now();
         let prog = plan(&dm, &s).map_err(|source| ToolpathBenchError::Plan {
             scallop: sc,
@@ -387,23 +401,163 @@ pub fn run(
         p.refine,
         rows.len()
     );
+    if !p.plans.is_empty() {
+        let plans = plan_cases(&p.plans, out, log)?;
+        summary += &plans;
+    }
     Ok(summary)
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn tolerance_for_leaves_the_scallop() {
-        for sc in [0.005, 0.01, 0.02, 0.05, 0.1] {
-            let t = tolerance_for(sc);
-            let mut d = 0;
-            while 10f64.powi(-d) > t / 2.0 && d < 6 {
-                d += 1;
-            }
-            let q = 10f64.powi(-d);
-            assert!((t - 0.25 * t - q - sc).abs() < 1e-12, "{sc}: {t}");
-        }
-    }
+/// The demo's whole depth-map and settings as `isomill toolpath DEPTH --tool ball:3` picks
+/// them: default stock, a tolerance met at the pixel, and the flute its refusal names.
+fn demo_case() -> Result<(DepthMap, ToolpathSettings), ToolpathBenchError> {
+    let spec = crate::cli::demo::demo_spec();
+    let p = build(&spec);
+    let (dm, _) = render(&p.volume, &crate::cli::demo::demo_settings(p.iso), None)?;
+    let setting = |source| ToolpathBenchError::Plan {
+        scallop: f64::NAN,
+        source,
+    };
+    let stock = crate::cli::toolpath::default_stock(&dm)
+        .map_err(|e| setting(crate::toolpath::ToolpathError::Stock(e.to_string())))?;
+    let mut s = ToolpathSettings::new(stock, Tool::new(ToolShape::Ball { d: 3.0 }));
+    s.scallop_required = true;
+    s.tolerance = s.tolerance.max(met_tolerance(&dm, &s).map_err(setting)?);
+    // The refusal comes before any sampling: it costs the checks and the cover grid.
+    s.tool.flute_length = match plan(&dm, &s) {
+        Err(crate::toolpath::ToolpathError::FluteTooShort { needed, .. }) => needed,
+        _ => s.tool.flute_length,
+    };
+    Ok((dm, s))
 }
+
+/// A dome 40 mm high over a disc of 0.45 of the side, its walls vertical at the rim, on a
+/// flat floor (every pixel a hit); a 6 mm ball at scallop 0.02 mm.
+fn steep_case(size: usize) -> (DepthMap, ToolpathSettings) {
+    let n = size.max(8);
+    let ps = 0.1;
+    let h = 40.0f64;
+    let z: Vec<f32> = (0..n * n)
+        .map(|i| {
+            let (c, r) = ((i % n) as f64 / n as f64, (i / n) as f64 / n as f64);
+            let d = ((c - 0.5).powi(2) + (r - 0.5).powi(2)).sqrt() / 0.45;
+            let height = if d < 1.0 { h * (1.0 - d * d).sqrt() } else { 0.0 };
+            (h - height) as f32
+        })
+        .collect();
+    let dm = DepthMap {
+        width: n,
+        height: n,
+        z,
+        normal: vec![[0.0, 0.0, 1.0]; n * n],
+        pixel_size: ps,
+        origin: glam::DVec3::ZERO,
+        right: glam::DVec3::X,
+        down: glam::DVec3::NEG_Y,
+        view: glam::DVec3::NEG_Z,
+        iso: 0.0,
+        interpolant: "synthetic".into(),
+        tolerance: 0.0,
+    };
+    let e = (n - 1) as f64 * ps;
+    let stock = Stock {
+        min: [0.0, 0.0, -h - 3.0],
+        max: [e, e, 0.0],
+    };
+    let mut tool = Tool::new(ToolShape::Ball { d: 6.0 });
+    tool.flute_length = h + 5.0;
+    let mut s = ToolpathSettings::new(stock, tool);
+    s.scallop_required = true;
+    s.tolerance = tolerance_for_scallop(0.02, s.simplify_share);
+    (dm, s)
+}
+
+/// Plans each case, timing its phases; writes toolpath_plans.csv; returns the summary lines.
+fn plan_cases(
+    cases: &[PlanCase],
+    out: &Path,
+    log: &mut dyn Write,
+) -> Result<String, ToolpathBenchError> {
+    let mut table = Table::new(
+        "toolpath_plans",
+        &[
+            "case",
+            "width",
+            "height",
+            "tolerance_mm",
+            "samples",
+            "lines",
+            "threads",
+            "total_s",
+            "cpu_s",
+            "target_s",
+            "roughing_s",
+            "cl_grid_s",
+            "sampling_s",
+            "point_cpu_s",
+            "move_cpu_s",
+            "simplify_link_s",
+            "write_check_s",
+        ],
+    );
+    let mut summary = String::new();
+    for &case in cases {
+        let (name, target, (dm, s)) = match case {
+            PlanCase::DemoDepthMap => ("demo depth-map", DEMO_PLAN_TARGET_SECONDS, demo_case()?),
+            PlanCase::Steep { size } => ("steep dome", STEEP_PLAN_TARGET_SECONDS, steep_case(size)),
+        };
+        let c0 = super::cpu::process_cpu_seconds();
+        let (prog, t) = plan_timed(&dm, &s).map_err(|source| ToolpathBenchError::Plan {
+            scallop: s.tolerance,
+            source,
+        })?;
+        let cpu = c0
+            .zip(super::cpu::process_cpu_seconds())
+            .map(|(a, b)| b - a);
+        let sum = &prog.summary;
+        let row = vec![
+            name.to_string(),
+            dm.width.to_string(),
+            dm.height.to_string(),
+            num(s.tolerance, 4),
+            sum.budget.cl_samples.to_string(),
+            sum.lines.to_string(),
+            rayon::current_num_threads().to_string(),
+            num(t.total, 3),
+            cpu.map_or("".into(), |c| num(c, 3)),
+            num(t.target, 3),
+            num(t.roughing, 3),
+            num(t.cl_grid, 3),
+            num(t.sampling, 3),
+            num(t.point_cpu, 3),
+            num(t.move_cpu, 3),
+            num(t.simplify_link, 3),
+            num(t.write_check, 3),
+        ];
+        let _ = writeln!(log, "{}", row.join(","));
+        table.push(row)?;
+        summary += &format!(
+            "plan {name} {}×{} (tolerance {:.4} mm, {} samples): {:.2} s wall, cpu {} on {} \
+             threads, target {target} s on 2 cores: {}; cover grid {:.2} s, sampling {:.2} s \
+             (point bounds {:.2} s cpu, move proofs {:.2} s cpu), simplify and link {:.2} s, \
+             write and check {:.2} s\n",
+            dm.width,
+            dm.height,
+            s.tolerance,
+            sum.budget.cl_samples,
+            t.total,
+            cpu.map_or("n/a".into(), |c| format!("{c:.2} s")),
+            rayon::current_num_threads(),
+            if t.total <= target { "met" } else { "NOT met" },
+            t.cl_grid,
+            t.sampling,
+            t.point_cpu,
+            t.move_cpu,
+            t.simplify_link,
+            t.write_check,
+        );
+    }
+    table.write(&out.join("toolpath_plans.csv"))?;
+    Ok(summary)
+}
+

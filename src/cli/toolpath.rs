@@ -9,8 +9,8 @@ use anyhow::{bail, Context as _};
 
 use crate::depthmap::DepthMap;
 use crate::toolpath::{
-    plan, Anchor, Direction, MachineEnvelope, Mask, Miss, PlacementMode, Program, RoughSettings,
-    Stepover, Stock, Tool, ToolChange, ToolShape, ToolpathSettings,
+    met_tolerance, plan, Anchor, Direction, MachineEnvelope, Mask, Miss, PlacementMode, Program,
+    RoughSettings, Stepover, Stock, Tool, ToolChange, ToolShape, ToolpathError, ToolpathSettings,
 };
 
 /// The contact slope (degrees) above which `--direction xy` adds a Y pass.
@@ -36,11 +36,13 @@ pub struct ToolpathArgs {
     /// Finishing raster direction: x, y, or xy (Y again where the slope exceeds 45°).
     #[arg(long, value_name = "DIR", value_parser = parse_direction, default_value = "x")]
     pub direction: Direction,
-    /// Total form-error budget, mm (default 0.02, or derived from --scallop).
+    /// Total form-error budget, mm (default 0.02, or the smallest the depth-map's pixel size
+    /// meets with the tool when that is larger; or derived from --scallop).
     #[arg(long, value_name = "MM", value_parser = positive, allow_hyphen_values = true)]
     pub tolerance: Option<f64>,
     /// Stock box X0,Y0,Z0:X1,Y1,Z1 (default: the image's extent at X,Y ≥ 0, top at Z 0,
-    /// deep enough for the surface plus 3 mm).
+    /// deep enough for the surface plus 3 mm; with --travel, that size at the travel's upper
+    /// X,Y corner, its top 5 mm below the top of the Z travel).
     #[arg(long, value_name = "BOX", value_parser = parse_stock, allow_hyphen_values = true)]
     pub stock: Option<Stock>,
     /// Where the image goes on the stock: centre, lower-left, lower-right, upper-left,
@@ -256,14 +258,7 @@ pub fn split_for_scallop(scallop: f64, tolerance: Option<f64>) -> anyhow::Result
         }
         None => {
             let share = 0.25;
-            for d in 0..=6 {
-                let q = 10f64.powi(-d);
-                let t = (scallop + q) / (1.0 - share);
-                if decimals(t) == d {
-                    return Ok((t, share));
-                }
-            }
-            bail!("--scallop {scallop}: no consistent tolerance (too small?)")
+            Ok((crate::toolpath::tolerance_for_scallop(scallop, share), share))
         }
     }
 }
@@ -319,11 +314,30 @@ pub fn read_mask(path: &Path, width: usize, height: usize) -> anyhow::Result<Mas
     })
 }
 
+/// The retract clearance above the stock that the planner's default safe Z keeps, mm.
+const CLEARANCE_MM: f64 = 5.0;
+
+/// The default stock inside a machine's travel (GRBL machine space, homed at the positive
+/// end of every axis): the size of [`default_stock`], at the travel's upper corner in X and
+/// Y, its top the retract clearance below the top of the Z travel.
+fn stock_in_travel(size: [f64; 3], env: &MachineEnvelope) -> anyhow::Result<Stock> {
+    let top = env.max[2] - CLEARANCE_MM;
+    Ok(Stock::new(
+        [env.max[0] - size[0], env.max[1] - size[1], top - size[2]],
+        [env.max[0], env.max[1], top],
+    )?)
+}
+
 /// Maps the flags onto settings for `dm`.
 pub fn settings(args: &ToolpathArgs, dm: &DepthMap) -> anyhow::Result<ToolpathSettings> {
-    let stock = match args.stock {
-        Some(s) => s,
-        None => default_stock(dm)?,
+    let envelope = args.travel.map(|t| MachineEnvelope::from_grbl(t, [0.0; 3]));
+    let stock = match (args.stock, &envelope) {
+        (Some(s), _) => s,
+        (None, None) => default_stock(dm)?,
+        (None, Some(env)) => {
+            let d = default_stock(dm)?;
+            stock_in_travel([0, 1, 2].map(|a| d.max[a] - d.min[a]), env)?
+        }
     };
     let mut tool = Tool::new(args.tool);
     if let Some(v) = args.feed {
@@ -373,13 +387,94 @@ pub fn settings(args: &ToolpathArgs, dm: &DepthMap) -> anyhow::Result<ToolpathSe
             stepover: r.stepover,
         });
     }
-    if let Some(t) = args.travel {
-        s.machine.envelope = MachineEnvelope::from_grbl(t, [0.0; 3]);
+    if let Some(env) = envelope {
+        s.machine.envelope = env;
     }
     if let Some(p) = &args.mask {
         s.mask = Some(read_mask(p, dm.width, dm.height)?);
     }
+    s.scallop_required = true;
+    if args.tolerance.is_none() && args.scallop.is_none() {
+        // The default tolerance, or the smallest one this pixel size can meet.
+        let met = met_tolerance(dm, &s).map_err(|e| refusal(e, args, &s))?;
+        s.tolerance = s.tolerance.max(met);
+    }
     Ok(s)
+}
+
+/// A planner refusal with the flag that fixes it and a value that would pass.
+fn refusal(e: ToolpathError, args: &ToolpathArgs, s: &ToolpathSettings) -> anyhow::Error {
+    let r4 = |v: f64| (v * 1e4).ceil() / 1e4;
+    let fix = match &e {
+        ToolpathError::FluteTooShort { needed, .. } => {
+            format!("pass --flute {needed} (or longer)")
+        }
+        ToolpathError::ToolTooBig { diameter, .. } => format!(
+            "pass a --stock at least {diameter} mm wide in X and Y, or a smaller tool \
+             (--tool, --rough)"
+        ),
+        ToolpathError::ScallopNotMet {
+            predicted, needed, ..
+        } => match args.scallop {
+            Some(_) => format!(
+                "pass --scallop {} (or more), or a --tolerance of at least {}",
+                r4(*predicted),
+                r4(*needed)
+            ),
+            None => format!("pass --tolerance {} (or more)", r4(*needed)),
+        },
+        ToolpathError::StockOutsideTravel { size, .. } => {
+            let env = &s.machine.envelope;
+            let travel = format!(
+                "--travel {},{},{} (or more)",
+                size[0].ceil(),
+                size[1].ceil(),
+                (size[2] + CLEARANCE_MM).ceil()
+            );
+            match stock_in_travel(*size, env) {
+                Ok(st) if (0..3).all(|a| st.min[a] >= env.min[a]) => format!(
+                    "pass --stock {} (the same size inside the travel), or {travel}",
+                    stock_flag(&st)
+                ),
+                _ => format!("pass {travel}"),
+            }
+        }
+        ToolpathError::SurfaceOutsideStock {
+            axis, lo, hi, ..
+        } => {
+            let mut st = s.stock;
+            let a = "XYZ".find(*axis).unwrap_or(2);
+            // A millimetre under the surface's lowest point, or beyond its extent.
+            st.min[a] = st.min[a].min(if a == 2 { lo - 1.0 } else { *lo }.floor());
+            if a < 2 {
+                st.max[a] = st.max[a].max(hi.ceil());
+            }
+            format!("pass --stock {} (or a larger one)", stock_flag(&st))
+        }
+        ToolpathError::OutOfBounds { limit, .. } if *limit == "machine travel" => {
+            "pass a --travel that holds the program, or move the --stock".to_string()
+        }
+        ToolpathError::MaskSize { depthmap, .. } => format!(
+            "pass a --mask of {}×{} pixels",
+            depthmap.0, depthmap.1
+        ),
+        _ => return anyhow::Error::new(e),
+    };
+    anyhow::anyhow!("{e}: {fix}")
+}
+
+/// `X0,Y0,Z0:X1,Y1,Z1` of a stock, as `--stock` takes it.
+fn stock_flag(st: &Stock) -> String {
+    let v = |x: f64| format!("{}", (x * 1e3).round() / 1e3 + 0.0);
+    format!(
+        "{},{},{}:{},{},{}",
+        v(st.min[0]),
+        v(st.min[1]),
+        v(st.min[2]),
+        v(st.max[0]),
+        v(st.max[1]),
+        v(st.max[2])
+    )
 }
 
 /// Reads, plans and writes; returns the program (for callers that go on).
@@ -387,7 +482,9 @@ pub fn plan_file(args: &ToolpathArgs) -> anyhow::Result<(Program, Vec<PathBuf>)>
     let dm = DepthMap::read_exr(&args.depth)
         .with_context(|| format!("reading the depth-map {}", args.depth.display()))?;
     let s = settings(args, &dm)?;
-    let prog = plan(&dm, &s).with_context(|| format!("planning {}", args.depth.display()))?;
+    let prog = plan(&dm, &s)
+        .map_err(|e| refusal(e, args, &s))
+        .with_context(|| format!("planning {}", args.depth.display()))?;
     let base = args.out.with_extension("");
     let written = prog
         .write_files(&base)
@@ -428,6 +525,16 @@ pub fn run(args: ToolpathArgs) -> anyhow::Result<()> {
         s.bounds.min[2],
         s.bounds.max[2]
     );
+    if args.tolerance.is_none() && args.scallop.is_none() {
+        let default = ToolpathSettings::new(s.stock, Tool::new(args.tool)).tolerance;
+        if s.budget.tolerance > default {
+            outln!(
+                "tolerance {:.4} mm instead of the default {default} mm: the lines of this \
+                 tool cannot be closer than a pixel (--tolerance, --scallop)",
+                s.budget.tolerance
+            );
+        }
+    }
     outln!(
         "predicted scallop {:.4} mm (target {:.4} mm{}), tolerance {:.4} mm",
         s.predicted_scallop,
@@ -440,7 +547,7 @@ pub fn run(args: ToolpathArgs) -> anyhow::Result<()> {
         s.budget.tolerance
     );
     let b = &s.budget;
-    if b.exact {
+    {
         outln!(
             "budget: scallop {:.4} + simplification {:.4} + CL {:.4} + rounding {:.4} mm; \
              {} exact CL samples, largest move lift {:.4} mm{}",
@@ -455,16 +562,6 @@ pub fn run(args: ToolpathArgs) -> anyhow::Result<()> {
             } else {
                 String::new()
             }
-        );
-    } else {
-        outln!(
-            "budget: scallop {:.4} + simplification {:.4} + rounding {:.4} mm; grid CL \
-             (refine {}), extra material up to {:.4} mm",
-            b.scallop_target,
-            b.simplify,
-            b.quantum,
-            b.refine,
-            b.cl_cell_excess_bound
         );
     }
     Ok(())

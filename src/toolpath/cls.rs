@@ -410,7 +410,7 @@ pub fn segment_bound(
 fn point_box_dist(p: (f64, f64), lo: (f64, f64), hi: (f64, f64)) -> f64 {
     let dx = (lo.0 - p.0).max(p.0 - hi.0).max(0.0);
     let dy = (lo.1 - p.1).max(p.1 - hi.1).max(0.0);
-    dx.hypot(dy)
+    (dx * dx + dy * dy).sqrt()
 }
 
 fn point_seg_dist(p: (f64, f64), a: (f64, f64), b: (f64, f64)) -> f64 {
@@ -421,7 +421,8 @@ fn point_seg_dist(p: (f64, f64), a: (f64, f64), b: (f64, f64)) -> f64 {
     } else {
         0.0
     };
-    (a.0 + t * dx - p.0).hypot(a.1 + t * dy - p.1)
+    let (ex, ey) = (a.0 + t * dx - p.0, a.1 + t * dy - p.1);
+    (ex * ex + ey * ey).sqrt()
 }
 
 /// Exact distance between a segment and an axis-aligned box (0 if they meet).
@@ -755,57 +756,6 @@ mod tests {
             let (u, v) = (rng.random_range(0.0..8.0), rng.random_range(0.0..6.0));
             let (x, y) = hg.node_xy(u, v);
             assert!((hg.sample(x, y) - fine.sample(x, y)).abs() < 1e-9);
-        }
-    }
-
-    #[test]
-    fn tight_bound_never_below_along_moves_and_tighter() {
-        for (seed, tool) in TOOLS.iter().enumerate() {
-            let hg = random_grid(30 + seed as u64, 19, 15, 0.3);
-            for cover in [
-                Cover {
-                    ax: 1,
-                    ay: 0,
-                    slack: 0.0,
-                },
-                Cover {
-                    ax: 0,
-                    ay: 1,
-                    slack: 0.0005,
-                },
-            ] {
-                let (t, _) = super::super::tight::tight_cl(&hg, tool, cover);
-                let cm = cl_grid(&hg, tool, cover);
-                let cl: Vec<f64> = t.z.iter().zip(&cm.z).map(|(a, b)| a.min(*b)).collect();
-                let at = |c: usize, r: usize| cl[r * hg.width + c];
-                for r in 0..hg.height {
-                    for c in 0..hg.width {
-                        let (c1, r1) = (c + cover.ax, r + cover.ay);
-                        if c1 >= hg.width || r1 >= hg.height {
-                            continue;
-                        }
-                        let chord_min = at(c, r).min(at(c1, r1));
-                        for k in 0..=4 {
-                            let f = k as f64 / 4.0;
-                            let (x, y) = hg.node_xy(
-                                c as f64 + f * cover.ax as f64,
-                                r as f64 + f * cover.ay as f64,
-                            );
-                            let lb = sampled_drop(&hg, tool, x, y, 6);
-                            assert!(
-                                chord_min >= lb - 1e-9,
-                                "{tool} {cover:?} ({c},{r})+{f}: {chord_min} < {lb}"
-                            );
-                        }
-                    }
-                }
-                let gain: f64 = cm.z.iter().zip(&cl).map(|(a, b)| a - b).sum();
-                // On this coarse grid (4 px radius) only the ball's allowance is small enough to
-                // win somewhere; the point of this test is the bound, not the gain.
-                if matches!(tool, ToolShape::Ball { .. }) {
-                    assert!(gain > 0.0, "{tool}: tight bound never helped");
-                }
-            }
         }
     }
 

@@ -93,6 +93,35 @@ impl Prof {
         self.tool.profile((rho - self.slack).max(0.0))
     }
 
+    /// `f_δ'` at a distance given in node units, per node unit; +∞ where the profile is
+    /// vertical or out of reach.
+    #[inline]
+    fn slope(&self, d: f64) -> f64 {
+        let rho = d * self.g;
+        if rho >= self.reach {
+            return f64::INFINITY;
+        }
+        self.g * self.tool.profile_slope((rho - self.slack).max(0.0))
+    }
+
+    /// `F` and its gradient at the node-unit offset `w` from the axis, if `F` is
+    /// differentiable there.
+    #[inline]
+    fn with_gradient(&self, w: (f64, f64)) -> Option<(f64, (f64, f64))> {
+        let d = norm(w.0, w.1);
+        let f = self.f(d);
+        let s = self.slope(d);
+        if !(f.is_finite() && s.is_finite()) {
+            return None;
+        }
+        let grad = if d > 0.0 {
+            (s * w.0 / d, s * w.1 / d)
+        } else {
+            (0.0, 0.0)
+        };
+        Some((f, grad))
+    }
+
     /// Hessian bound of `F` over distances up to `d` node units.
     #[inline]
     fn k(&self, d: f64) -> f64 {
@@ -142,6 +171,20 @@ impl Rect {
         let top = self.h[0] + s * (self.h[1] - self.h[0]);
         let bot = self.h[2] + s * (self.h[3] - self.h[2]);
         top + t * (bot - top)
+    }
+
+    /// Centre, height and gradient there (per node unit), and the largest magnitude of the
+    /// twist term `H·(u − uc)(v − vc)` over the box: `S` on the box is exactly the tangent
+    /// plane at the centre plus that term.
+    fn centre_plane(&self) -> ((f64, f64), f64, (f64, f64), f64) {
+        let h = self.h;
+        let (du, dv) = (self.u1 - self.u0, self.v1 - self.v0);
+        let c = (0.5 * (self.u0 + self.u1), 0.5 * (self.v0 + self.v1));
+        let z = 0.25 * (h[0] + h[1] + h[2] + h[3]);
+        let su = 0.5 * ((h[1] - h[0]) + (h[3] - h[2])) / du;
+        let sv = 0.5 * ((h[2] - h[0]) + (h[3] - h[1])) / dv;
+        let twist = 0.25 * (h[0] - h[1] - h[2] + h[3]).abs();
+        (c, z, (su, sv), twist)
     }
 
     fn hmax(&self) -> f64 {
@@ -338,7 +381,22 @@ fn point_rect(pr: &Prof, p: (f64, f64), b: &Rect, lb: &mut f64) -> f64 {
     if !f_near.is_finite() {
         return f64::NEG_INFINITY;
     }
-    let prism = b.hmax() - f_near;
+    let mut prism = b.hmax() - f_near;
+    // First order: `−F` is concave (the relaxed profile is convex and non-decreasing), so it
+    // lies under its tangent plane at the box centre; with the exact plane-plus-twist form of
+    // `S` the maximum of the sum over the box is in closed form. Unlike the prism bound its
+    // error shrinks with the square of the box size wherever the gradients balance, which
+    // is what keeps contacts on steep walls (near the rim of a ball) from needing boxes
+    // of the tolerance over the slope.
+    let (c, zc, (su, sv), twist) = b.centre_plane();
+    if let Some((f, (fu, fv))) = pr.with_gradient((c.0 - p.0, c.1 - p.1)) {
+        let val = zc - f;
+        *lb = lb.max(val);
+        let tangent = val
+            + 0.5 * ((su - fu).abs() * (b.u1 - b.u0) + (sv - fv).abs() * (b.v1 - b.v0))
+            + twist;
+        prism = prism.min(tangent);
+    }
     // The box's point nearest the axis is where the tool is lowest: often the best contact.
     let near = (p.0.clamp(b.u0, b.u1), p.1.clamp(b.v0, b.v1));
     *lb = lb.max(b.height(near.0, near.1) - f_near);
@@ -392,11 +450,13 @@ pub fn chord_excess(
     slack: f64,
     eps: f64,
 ) -> f64 {
-    chord_excess_until(hg, tool, a, b, (za, zb), slack, eps, f64::INFINITY)
+    chord_excess_until(hg, tool, a, b, (za, zb), slack, (eps, 0.0), f64::INFINITY)
 }
 
 /// [`chord_excess`] that may stop early (still with a valid, looser upper bound) as soon as
-/// the excess is known to be above `stop_above`.
+/// the excess is known to be above `stop_above`. `tol = (eps, rel)`: a positive excess is
+/// resolved to within `max(eps, rel·E)`; a relative share keeps large excesses (moves that
+/// are lifted by them anyway) from being resolved to the absolute tolerance.
 #[allow(clippy::too_many_arguments)]
 pub fn chord_excess_until(
     hg: &HeightGrid,
@@ -405,9 +465,10 @@ pub fn chord_excess_until(
     b: (f64, f64),
     z: (f64, f64),
     slack: f64,
-    eps: f64,
+    tol: (f64, f64),
     stop_above: f64,
 ) -> f64 {
+    let (eps, rel) = tol;
     let pr = Prof::new(tool, slack, hg.spacing);
     let (a, b) = (to_uv(hg, a), to_uv(hg, b));
     let d = (b.0 - a.0, b.1 - a.1);
@@ -428,7 +489,27 @@ pub fn chord_excess_until(
         .map(|(ci, cj)| Piece::Cell(Rect::cell(hg, ci, cj), 0.0, 1.0))
         .collect();
     initial.push(Piece::Outside(0.0, 1.0));
-    let floor = |lb: f64| (lb + eps).max(0.0);
+    let floor = |lb: f64| (lb + eps.max(rel * lb)).max(0.0);
+    // First order, as in `point_rect`, jointly in (q, t): `q − p(t)` is affine, so
+    // `−F(q − p(t))` is concave in both and the chord is linear in t. Returns the value at
+    // the centre of (box × interval), the bound's spread along u, v and t (each the size
+    // times the gradient's magnitude along it), and the twist term.
+    let first_order = |r: &Rect, t0: f64, t1: f64| -> Option<(f64, [f64; 3], f64)> {
+        let (c, zc, (su, sv), twist) = r.centre_plane();
+        let tm = 0.5 * (t0 + t1);
+        let pm = at(tm);
+        let (f, (fu, fv)) = pr.with_gradient((c.0 - pm.0, c.1 - pm.1))?;
+        let gt = fu * d.0 + fv * d.1 - (z.1 - z.0);
+        Some((
+            zc - f - lz(tm),
+            [
+                (su - fu).abs() * (r.u1 - r.u0),
+                (sv - fv).abs() * (r.v1 - r.v0),
+                gt.abs() * (t1 - t0),
+            ],
+            twist,
+        ))
+    };
     let eval = |piece: &Piece, lb: &mut f64| match *piece {
         Piece::Outside(t0, t1) => {
             let (f0, f1) = (
@@ -452,6 +533,14 @@ pub fn chord_excess_until(
         Piece::Cell(r, t0, t1) => {
             let (p0, p1) = (at(t0), at(t1));
             let (l0, l1) = (lz(t0), lz(t1));
+            let mut tangent = f64::INFINITY;
+            if let Some((val, w, twist)) = first_order(&r, t0, t1) {
+                *lb = lb.max(val);
+                tangent = val + 0.5 * (w[0] + w[1] + w[2]) + twist;
+                if tangent <= floor(*lb) {
+                    return tangent;
+                }
+            }
             let mut best = f64::NEG_INFINITY;
             let mut far = 0.0f64;
             let mut all_in = true;
@@ -470,10 +559,10 @@ pub fn chord_excess_until(
                     }
                 }
             }
-            let mut second = f64::INFINITY;
+            let mut second = tangent;
             if all_in {
                 let (ax, ay, at) = (pr.g * (r.u1 - r.u0), pr.g * (r.v1 - r.v0), len * (t1 - t0));
-                second = best + pr.k(far) * (ax * ax + ay * ay + at * at) / 8.0;
+                second = second.min(best + pr.k(far) * (ax * ax + ay * ay + at * at) / 8.0);
                 // Pruned anyway: the prism bound (a distance search) cannot change that.
                 if second <= floor(*lb) {
                     return second;
@@ -498,11 +587,25 @@ pub fn chord_excess_until(
         }
         Piece::Cell(r, t0, t1) => {
             let (ax, ay, at) = (r.u1 - r.u0, r.v1 - r.v0, (t1 - t0) * dn);
-            if at > ax.max(ay) {
+            // Where the first-order bound is what is left to tighten, halve the side that
+            // contributes most to it: contacts beside steep walls are long and thin in
+            // (q, t), and halving by size alone would tile them with tiny squares.
+            let along = match first_order(&r, t0, t1) {
+                Some((_, w, twist)) if w[0].max(w[1]).max(w[2]) > twist => {
+                    if w[2] >= w[0].max(w[1]) {
+                        2
+                    } else {
+                        (w[1] > w[0]) as usize
+                    }
+                }
+                _ if at > ax.max(ay) => 2,
+                _ => (ay > ax) as usize,
+            };
+            if along == 2 {
                 let m = 0.5 * (t0 + t1);
                 [Piece::Cell(r, t0, m), Piece::Cell(r, m, t1)]
             } else {
-                let [x, y] = r.split(ax >= ay);
+                let [x, y] = r.split(along == 0);
                 [Piece::Cell(x, t0, t1), Piece::Cell(y, t0, t1)]
             }
         }

@@ -15,50 +15,52 @@
 //! - **Guarantee.** Every straight move of the program, at every point along it, keeps
 //!   `z + f(ρ) ≥ S(u, v)` for every target point under the tool (up to float rounding, about
 //!   1e-9 mm).
-//! - **Finishing CL** (default, `exact`): samples at the nodes of each raster line at the
-//!   branch-and-bound point bound of [`exact`] (within `cl_eps/4` above the exact drop-cutter
-//!   height against the bilinear target), and every move between consecutive samples proved
-//!   clear by [`exact::chord_excess`]: a move that may dip below the CL surface by more than
-//!   `cl_eps/4` gets a midpoint sample (down to 1/16 node), a smaller dip lifts both its ends
-//!   by it ([`raster::ExactSampler`]). So a sample lies at most `¾·cl_eps` above the exact CL
-//!   (`cl_max_forced_lift` reports any larger lift left at the split limit). With `exact` off
-//!   the finishing CL is the cover grid described next, as roughing and links always use.
+//! - **Finishing CL.** Samples at the nodes of each raster line at the branch-and-bound point
+//!   bound of [`exact`] (within `cl_eps/4` above the exact drop-cutter height against the
+//!   bilinear target), and every move between consecutive samples proved clear by
+//!   [`exact::chord_excess`]: a move that may dip below the CL surface by more than `cl_eps/4`
+//!   gets a midpoint sample (down to 1/16 node), a smaller dip lifts both its ends by it
+//!   ([`raster::ExactSampler`]). So a sample lies at most `¾·cl_eps` above the exact CL;
+//!   `cl_max_forced_lift` reports any larger lift left at the split limit (moves beside
+//!   cliffs, where the exact CL itself jumps).
 //! - **Cover grid** ([`cls`]): the cell-max prism bound (exact in f64; the f32 kernel for wide
 //!   tools lies at most 2·`cls::lift32`, about 10⁻⁶ mm, above it, never below), conservative
-//!   against the bilinear surface. Extra material (never a gouge) comes from: the cell-max bound (≤ the corner
-//!   spread of the cells under the tool, ≈ slope·√2·pixel, reported as
-//!   `cl_cell_excess_bound`); each sample covering ± one node along its raster line (≈ CL
-//!   slope along the line · pixel); the rounding slack √2·quantum/2. `refine` divides the
-//!   first two by about its factor. [`tight`] (used when `exact` is off) replaces both, for
-//!   contacts inside the tool's inner radius, by a curvature allowance `3g²K/8`
-//!   (`tight_allowance`); the lower of the two bounds is used. Not counted in the budget.
+//!   against the bilinear surface. Roughing and links use it, and the finishing samples use it
+//!   as a cheap filter: a node-to-node move whose ends are at or above the grid is clear
+//!   without a search. Its extra material (never a gouge, at most the corner spread of the
+//!   cells under the tool, reported as `cl_cell_excess_bound`) shrinks by about the `refine`
+//!   factor.
 //! - **Error budget.** `tolerance ≥ scallop + simplification + cl_eps + quantum`: the
 //!   predicted scallop (for slopes up to the capped angle), the one-sided merge tolerance, the
 //!   exact CL samples' share (`cl_eps = tolerance/20`, taken from the simplification's share,
-//!   or from the scallop's when that is smaller; 0 with `exact` off) and the Z rounding step
-//!   (Z is always rounded up).
+//!   or from the scallop's when that is smaller) and the Z rounding step (Z is always rounded
+//!   up). Lines are at least a node apart, so the node spacing sets the smallest scallop that
+//!   can be met ([`met_tolerance`]).
+//! - **Checks first** ([`preflight`]): the settings, the tools against the stock, the stock
+//!   and its retract room against the travel, and (from the cover grid, before any exact
+//!   sample) the scallop and the flute length, so a job that cannot be planned is refused in
+//!   milliseconds with the value that would pass.
 
-pub mod bench;
 pub mod check;
 pub mod cls;
 pub mod exact;
 pub mod gcode;
 pub mod motion;
 pub mod placement;
+pub mod preflight;
 pub mod raster;
 pub mod rough;
 pub mod simplify;
-pub mod tight;
 pub mod tool;
 
 mod plan;
 mod program;
 
-pub use bench::{bench_cl_surface, BenchReport};
 pub use cls::Kernel;
 pub use motion::{Machine, MachineEnvelope, Step};
 pub use placement::{Anchor, HeightGrid, Mask, Miss, Placement, PlacementMode, Stock};
-pub use plan::{plan, target_surface};
+pub use plan::{met_tolerance, plan, plan_timed, target_surface};
+pub use preflight::tolerance_for_scallop;
 pub use raster::Axis;
 pub use rough::RoughSettings;
 pub use tool::{Tool, ToolError, ToolFlags, ToolShape, ToolTable};
@@ -94,11 +96,52 @@ pub enum ToolpathError {
         width: f64,
         depth: f64,
     },
-    #[error("{which} tool: cut depth {depth:.3} mm below the stock top exceeds the flute length {flute} mm")]
+    #[error(
+        "{which} tool: cut depth {depth:.3} mm below the stock top exceeds the flute length \
+         {flute} mm (a flute of {needed} mm reaches every cut)"
+    )]
     FluteTooShort {
         which: &'static str,
         depth: f64,
         flute: f64,
+        needed: f64,
+    },
+    #[error(
+        "the stock with its retract room spans {lo:.3} … {hi:.3} on {axis}, outside the \
+         machine travel {travel_lo:.3} … {travel_hi:.3}"
+    )]
+    StockOutsideTravel {
+        axis: char,
+        lo: f64,
+        /// The stock's upper end, plus [`preflight::RETRACT_ROOM`] on Z.
+        hi: f64,
+        travel_lo: f64,
+        travel_hi: f64,
+        /// The stock's size on X, Y, Z.
+        size: [f64; 3],
+    },
+    #[error(
+        "the placed surface spans {lo:.3} … {hi:.3} on {axis} where it is to be cut, beyond \
+         the stock's {stock_lo:.3} … {stock_hi:.3}"
+    )]
+    SurfaceOutsideStock {
+        axis: char,
+        lo: f64,
+        hi: f64,
+        stock_lo: f64,
+        stock_hi: f64,
+    },
+    #[error(
+        "predicted scallop {predicted:.4} mm exceeds its target {target:.4} mm of the \
+         tolerance {tolerance} mm: lines {spacing} mm apart (a tolerance of {needed:.4} mm \
+         is met)"
+    )]
+    ScallopNotMet {
+        predicted: f64,
+        target: f64,
+        tolerance: f64,
+        spacing: f64,
+        needed: f64,
     },
     #[error("{limit} exceeded on {axis}: {value:.4} beyond {bound:.4} (G-code line {line})")]
     OutOfBounds {
@@ -165,16 +208,12 @@ pub struct ToolpathSettings {
     pub tool_change: ToolChange,
     /// Retract height; default 5 mm above the highest point of stock or path.
     pub safe_z: Option<f64>,
-    /// Node-grid refinement for the CL surface (1…8): the target is unchanged, the cell-max
-    /// excess shrinks about by this factor, lines may be closer than a pixel; CL cost ~m³.
+    /// Node-grid refinement (1…8): the target is unchanged, the cover grid's excess shrinks
+    /// about by this factor, lines may be closer than a pixel; cost ~m² to m³.
     pub refine: usize,
-    /// Also compute the tighter finishing bound of [`tight`] and keep the lower of the two
-    /// (both are gouge-free); about 3× the CL time, much less extra material on slopes.
-    pub tight: bool,
-    /// Finishing samples from the exact branch-and-bound bounds of [`exact`] (default): tight
-    /// against the bilinear target, every move checked; `refine` and `tight` then only affect
-    /// roughing, the stepover's slope estimate and the cheap move filter. Off: the cover grid.
-    pub exact: bool,
+    /// Refuse, before sampling, a plan whose predicted scallop exceeds its share of the
+    /// tolerance (lines a node apart or a given stepover); off, the summary reports it.
+    pub scallop_required: bool,
     /// Links between runs up to this length (mm) stay down; longer ones retract.
     pub link_max: f64,
     /// Spindle spin-up dwell, s.
@@ -205,8 +244,7 @@ impl ToolpathSettings {
             tool_change: ToolChange::Pause,
             safe_z: None,
             refine: 1,
-            tight: true,
-            exact: true,
+            scallop_required: false,
             link_max: 5.0,
             dwell: 2.0,
             machine: Machine::default(),
@@ -279,13 +317,10 @@ pub struct Budget {
     pub decimals: u32,
     /// Node-grid refinement used for the CL surface.
     pub refine: usize,
-    /// Bound on the CL excess of the cell-max construction (extra material, never a gouge).
+    /// Bound on the cover grid's CL excess (roughing and links; extra material, never a
+    /// gouge).
     pub cl_cell_excess_bound: f64,
-    /// With `tight`: the allowance added on contacts inside the tool's inner radius (0 if off).
-    pub tight_allowance: f64,
-    /// Finishing samples from the exact bounds of [`exact`].
-    pub exact: bool,
-    /// With `exact`: the budget share of the CL samples (point-bound and lift tolerances).
+    /// The budget share of the exact CL samples (point-bound and lift tolerances).
     pub cl_eps: f64,
     /// Largest lift of a move's ends (mm): within `cl_eps / 4` unless a move still dipped
     /// at the split depth limit (then `cl_max_forced_lift`, else 0).
@@ -316,4 +351,26 @@ pub struct Summary {
     pub finishing_passes: usize,
     pub roughing_passes: usize,
     pub roughing_levels: usize,
+}
+
+/// Where a plan's time went (wall seconds unless marked; not part of the result, which is the
+/// same on any machine).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct Timing {
+    /// Checks, placement and the node grid.
+    pub target: f64,
+    /// Roughing (cover grid, levels, links).
+    pub roughing: f64,
+    /// The finishing cover grids.
+    pub cl_grid: f64,
+    /// Sampling the finishing lines: exact point bounds and move proofs, in parallel.
+    pub sampling: f64,
+    /// CPU seconds (summed over threads) of the point bounds and of the move proofs.
+    pub point_cpu: f64,
+    pub move_cpu: f64,
+    /// Simplifying runs and linking them into passes.
+    pub simplify_link: f64,
+    /// Writing the G-code, reading it back, the bounds check and the run-time estimate.
+    pub write_check: f64,
+    pub total: f64,
 }

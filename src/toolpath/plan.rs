@@ -1,126 +1,30 @@
-//! The entry point: validate, place, compute CL surfaces, raster, link, write, check.
+//! The entry point: check what the inputs decide ([`super::preflight`]), place, roughing
+//! from the cover grid, finishing from the exact samples, link, write, read back and check.
+
+use std::time::Instant;
 
 use super::check::check_bounds;
-use super::cls::{cl_grid, pad_for, Cells, ClGrid, Cover};
+use super::cls::{cl_grid, pad_for, Cells, Cover};
 use super::gcode::read_program;
 use super::motion::{estimate, Step};
 use super::placement::{height_grid, resolve, validate_depthmap, HeightGrid, Placement};
+use super::preflight::{
+    check_fits, check_stock_box, check_travel, split, tolerance_for_scallop, validate_settings, worst_scallop,
+    Split, RETRACT_ROOM,
+};
 use super::program::{Ctx, Section};
 use super::raster::{
-    dilate_mask, line_indices, runs, sample_runs, scallop_height, slope_across, stepover_for, Axis,
+    dilate_mask, line_indices, sample_runs, scallop_height, slope_across, stepover_for, Axis,
     ExactSampler, Lines, Linker, Pass, Sample, SampleStats,
 };
 use super::rough::rough_passes;
-use super::tight::tight_cl;
 use super::tool::Tool;
 use super::{
-    Bounds, Budget, Direction, FileSummary, GcodeFile, Program, Stepover, Summary, ToolChange,
-    ToolpathError, ToolpathSettings,
+    Bounds, Budget, Direction, FileSummary, GcodeFile, Program, Stepover, Summary, Timing,
+    ToolChange, ToolpathError, ToolpathSettings,
 };
 use crate::depthmap::DepthMap;
 use rayon::prelude::*;
-
-fn positive(name: &str, v: f64) -> Result<(), ToolpathError> {
-    if v.is_finite() && v > 0.0 {
-        Ok(())
-    } else {
-        Err(ToolpathError::Setting(format!(
-            "{name} must be finite and > 0, got {v}"
-        )))
-    }
-}
-
-fn validate_settings(s: &ToolpathSettings) -> Result<(), ToolpathError> {
-    s.tool.validate()?;
-    positive("tolerance", s.tolerance)?;
-    for (name, v) in [("link_max", s.link_max), ("floor_margin", s.floor_margin)] {
-        if !(v.is_finite() && v >= 0.0) {
-            return Err(ToolpathError::Setting(format!(
-                "{name} must be finite and ≥ 0, got {v}"
-            )));
-        }
-    }
-    if !(0.0..0.9).contains(&s.simplify_share) {
-        return Err(ToolpathError::Setting(format!(
-            "simplify_share must be in [0, 0.9), got {}",
-            s.simplify_share
-        )));
-    }
-    if !(s.max_slope_deg > 0.0 && s.max_slope_deg < 89.0) {
-        return Err(ToolpathError::Setting(format!(
-            "max_slope_deg must be in (0, 89), got {}",
-            s.max_slope_deg
-        )));
-    }
-    if let Direction::Both { contact_deg } = s.direction {
-        if !(contact_deg > 0.0 && contact_deg < 89.0) {
-            return Err(ToolpathError::Setting(format!(
-                "contact angle must be in (0, 89) degrees, got {contact_deg}"
-            )));
-        }
-    }
-    if let Stepover::Given(v) = s.stepover {
-        positive("stepover", v)?;
-    }
-    if !(1..=8).contains(&s.refine) {
-        return Err(ToolpathError::Setting(format!(
-            "refine must be 1…8, got {}",
-            s.refine
-        )));
-    }
-    if !(s.dwell.is_finite() && s.dwell >= 0.0) {
-        return Err(ToolpathError::Setting(format!(
-            "dwell must be ≥ 0, got {}",
-            s.dwell
-        )));
-    }
-    if let Some(r) = &s.rough {
-        r.tool.validate()?;
-        positive("rough stepdown", r.stepdown)?;
-        if !(r.allowance.is_finite() && r.allowance >= 0.0) {
-            return Err(ToolpathError::Setting(format!(
-                "rough allowance must be ≥ 0, got {}",
-                r.allowance
-            )));
-        }
-        if let Some(v) = r.stepover {
-            positive("rough stepover", v)?;
-        }
-        let depth = s.stock.max[2] - s.stock.min[2];
-        if depth / r.stepdown > 10_000.0 {
-            return Err(ToolpathError::Setting(format!(
-                "rough stepdown {} gives more than 10000 levels in {depth} mm of stock",
-                r.stepdown
-            )));
-        }
-        if r.stepdown > r.tool.flute_length {
-            return Err(ToolpathError::Setting(format!(
-                "rough stepdown {} exceeds the flute length {}",
-                r.stepdown, r.tool.flute_length
-            )));
-        }
-    }
-    for (a, (&lo, &hi)) in s
-        .machine
-        .envelope
-        .min
-        .iter()
-        .zip(&s.machine.envelope.max)
-        .enumerate()
-    {
-        if lo.is_nan() || hi.is_nan() || lo > hi {
-            return Err(ToolpathError::Setting(format!(
-                "machine envelope axis {a}: min {lo} > max {hi}"
-            )));
-        }
-    }
-    for a in 0..3 {
-        positive("machine max rate", s.machine.max_rate[a])?;
-        positive("machine acceleration", s.machine.accel[a])?;
-    }
-    positive("junction deviation", s.machine.junction_deviation)?;
-    Ok(())
-}
 
 /// Validates the depth-map and settings and builds the placed target surface.
 pub fn target_surface(
@@ -133,78 +37,67 @@ pub fn target_surface(
     Ok((pl, hg))
 }
 
-/// Decimals so that the quantum is at most half the tolerance.
-fn decimals_for(tol: f64) -> u32 {
-    let mut d = 0;
-    while 10f64.powi(-(d as i32)) > tol / 2.0 && d < 6 {
-        d += 1;
-    }
-    d
+/// The deepest cut below `top` of the passes, if any.
+fn deepest(passes: &[Pass], top: f64) -> Option<f64> {
+    let low = passes
+        .iter()
+        .flat_map(|p| p.points.iter())
+        .fold(f64::INFINITY, |a, p| a.min(p[2]));
+    low.is_finite().then_some(top - low)
 }
 
-fn check_fits(which: &'static str, t: &Tool, s: &ToolpathSettings) -> Result<(), ToolpathError> {
-    let (w, d) = (
-        s.stock.max[0] - s.stock.min[0],
-        s.stock.max[1] - s.stock.min[1],
-    );
-    if t.shape.diameter() > w.min(d) {
-        return Err(ToolpathError::ToolTooBig {
-            which,
-            diameter: t.shape.diameter(),
-            width: w,
-            depth: d,
-        });
-    }
-    Ok(())
+/// A flute that reaches the lowest point of the target (mm, rounded up to 0.1 mm): no pass
+/// goes below it, since a tip never sits below the target under its axis.
+fn flute_reaching(hg: &HeightGrid, top: f64) -> f64 {
+    let low = hg.h.iter().fold(hg.outside, |a, &z| a.min(z));
+    ((top - low) * 10.0).ceil() / 10.0
 }
 
 fn check_flute(
     which: &'static str,
     t: &Tool,
-    passes: &[Pass],
-    top: f64,
+    depth: Option<f64>,
+    needed: f64,
 ) -> Result<(), ToolpathError> {
-    let low = passes
-        .iter()
-        .flat_map(|p| p.points.iter())
-        .fold(f64::INFINITY, |a, p| a.min(p[2]));
-    if low.is_finite() && top - low > t.flute_length {
-        return Err(ToolpathError::FluteTooShort {
+    match depth {
+        Some(depth) if depth > t.flute_length => Err(ToolpathError::FluteTooShort {
             which,
-            depth: top - low,
+            depth,
             flute: t.flute_length,
-        });
+            needed: needed.max((depth * 10.0).ceil() / 10.0),
+        }),
+        _ => Ok(()),
     }
-    Ok(())
 }
 
 struct Finish {
     passes: Vec<Pass>,
-    tight_allowance: f64,
     stepover_x: Option<f64>,
     stepover_y: Option<f64>,
     scallop: f64,
     stats: SampleStats,
 }
 
-/// Finishing passes; `cl_eps` is the share of the tolerance for the exact CL samples.
+/// Finishing passes. Each raster direction first settles its line spacing and checks the
+/// scallop and the flute from the cover grid (milliseconds), and only then samples the
+/// exact CL along its lines (the bulk of the work).
 fn finishing(
     hg: &HeightGrid,
     s: &ToolpathSettings,
     slack: f64,
-    budget: (f64, f64, f64),
+    sp: &Split,
     linker: &Linker<'_>,
-) -> Finish {
-    let (scallop_target, simplify, cl_eps) = budget;
+    timing: &mut Timing,
+) -> Result<Finish, ToolpathError> {
     let shape = s.tool.shape;
     let top = s.stock.top();
     let g = hg.spacing;
     let cap = s.max_slope_deg.to_radians();
     let max_gap = (s.link_max / g).floor() as usize;
     let (nw, nh) = (hg.width, hg.height);
+    let needed_flute = flute_reaching(hg, top);
     let mut out = Finish {
         passes: Vec::new(),
-        tight_allowance: 0.0,
         stepover_x: None,
         stepover_y: None,
         scallop: 0.0,
@@ -212,9 +105,13 @@ fn finishing(
     };
     let step_for = |alpha: f64| match s.stepover {
         Stepover::Given(v) => v,
-        Stepover::Scallop => stepover_for(&shape, scallop_target, alpha),
+        Stepover::Scallop => stepover_for(&shape, sp.scallop, alpha),
     };
-    let pass = |axis: Axis, region: Option<&[bool]>, cap: f64, out: &mut Finish| {
+    let mut pass = |axis: Axis,
+                    region: Option<&[bool]>,
+                    cap: f64,
+                    out: &mut Finish|
+     -> Result<usize, ToolpathError> {
         let cover = match axis {
             Axis::X => Cover {
                 ax: 1,
@@ -227,14 +124,9 @@ fn finishing(
                 slack,
             },
         };
-        let mut cl = cl_grid(hg, &shape, cover);
-        if s.tight && !s.exact {
-            let (t, shift) = tight_cl(hg, &shape, cover);
-            for (a, b) in cl.z.iter_mut().zip(&t.z) {
-                *a = a.min(*b);
-            }
-            out.tight_allowance = shift;
-        }
+        let t0 = Instant::now();
+        let cl = cl_grid(hg, &shape, cover);
+        timing.cl_grid += t0.elapsed().as_secs_f64();
         let inside = |i: usize| region.is_none_or(|m| m[i]);
         let slope = slope_across(hg, axis);
         let alpha = (0..nw * nh)
@@ -242,82 +134,139 @@ fn finishing(
             .fold(0.0f64, |a, i| a.max(slope[i]))
             .min(cap);
         let k = ((step_for(alpha) / g + 1e-9).floor() as usize).max(1);
+        let scallop = scallop_height(&shape, k as f64 * g, alpha);
+        if s.scallop_required && scallop > sp.scallop + 1e-12 {
+            return Err(ToolpathError::ScallopNotMet {
+                predicted: scallop,
+                target: sp.scallop,
+                tolerance: s.tolerance,
+                spacing: k as f64 * g,
+                needed: tolerance_for_scallop(scallop, s.simplify_share),
+            });
+        }
+        let (count, len) = match axis {
+            Axis::X => (nh, nw),
+            Axis::Y => (nw, nh),
+        };
+        let indices = line_indices(count, k);
+        // The grid bounds the exact CL from above and a sample lies within the CL share
+        // above the exact CL (unless a move beside a cliff lifts it): a grid node deeper
+        // than the flute plus that share is a cut the target needs and the flute cannot
+        // make. Shallower grids are checked again on the samples.
+        let node = |line: usize, t: usize| match axis {
+            Axis::X => line * nw + t,
+            Axis::Y => t * nw + line,
+        };
+        let lowest = indices
+            .iter()
+            .flat_map(|&l| (0..len).map(move |t| node(l, t)))
+            .filter(|&i| inside(i) && cl.z[i] < top - 1e-9)
+            .fold(f64::INFINITY, |a, i| a.min(cl.z[i]));
+        if lowest.is_finite() {
+            check_flute(
+                "finishing",
+                &s.tool,
+                Some(top - lowest - sp.cl_eps),
+                needed_flute,
+            )?;
+        }
         let lines = Lines {
             hg,
             axis,
             spacing: k,
             zigzag: s.zigzag,
             max_gap,
-            tol: simplify,
+            tol: sp.simplify,
         };
-        let r = if s.exact {
-            let sampler = ExactSampler {
-                hg,
-                tool: shape,
-                axis,
-                slack,
-                eps: cl_eps / 4.0,
-                lift: cl_eps / 4.0,
-                max_depth: 4,
-                grid: Some(&cl),
-                top,
-            };
-            let count = match axis {
-                Axis::X => nh,
-                Axis::Y => nw,
-            };
-            // Lines are independent and collected in order: the same result on any number
-            // of threads.
-            let sampled: Vec<((usize, Vec<Sample>), SampleStats)> = line_indices(count, k)
-                .into_par_iter()
-                .map(|line| {
-                    let (v, st) = sampler.line(line, |c, r| inside(r * nw + c));
-                    ((line, v), st)
-                })
-                .collect();
-            let mut lines_samples = Vec::with_capacity(sampled.len());
-            for (l, st) in sampled {
-                out.stats.add(&st);
-                lines_samples.push(l);
-            }
-            sample_runs(&lines, &lines_samples)
-        } else {
-            runs(&lines, |c, r| {
-                let i = r * nw + c;
-                (cl.z[i], inside(i) && cl.z[i] < top - 1e-9)
+        let sampler = ExactSampler {
+            hg,
+            tool: shape,
+            axis,
+            slack,
+            eps: sp.cl_eps / 4.0,
+            lift: sp.cl_eps / 4.0,
+            max_depth: 4,
+            grid: Some(&cl),
+            top,
+        };
+        let t1 = Instant::now();
+        // Lines are independent and collected in order: the same result on any number of
+        // threads.
+        let sampled: Vec<((usize, Vec<Sample>), SampleStats)> = indices
+            .into_par_iter()
+            .map(|line| {
+                let (v, st) = sampler.line(line, |c, r| inside(r * nw + c));
+                ((line, v), st)
             })
-        };
-        out.passes.extend(linker.assemble(r));
-        out.scallop = out.scallop.max(scallop_height(&shape, k as f64 * g, alpha));
-        (k, cl)
+            .collect();
+        timing.sampling += t1.elapsed().as_secs_f64();
+        let t2 = Instant::now();
+        let mut lines_samples = Vec::with_capacity(sampled.len());
+        for (l, st) in sampled {
+            out.stats.add(&st);
+            lines_samples.push(l);
+        }
+        out.passes
+            .extend(linker.assemble(sample_runs(&lines, &lines_samples)));
+        timing.simplify_link += t2.elapsed().as_secs_f64();
+        out.scallop = out.scallop.max(scallop);
+        Ok(k)
     };
     match s.direction {
         Direction::X => {
-            let (k, _) = pass(Axis::X, None, cap, &mut out);
+            let k = pass(Axis::X, None, cap, &mut out)?;
             out.stepover_x = Some(k as f64 * g);
         }
         Direction::Y => {
-            let (k, _) = pass(Axis::Y, None, cap, &mut out);
+            let k = pass(Axis::Y, None, cap, &mut out)?;
             out.stepover_y = Some(k as f64 * g);
         }
         Direction::Both { contact_deg } => {
             let contact = contact_deg.to_radians();
-            let (k, _): (usize, ClGrid) = pass(Axis::X, None, contact.min(cap), &mut out);
+            let k = pass(Axis::X, None, contact.min(cap), &mut out)?;
             out.stepover_x = Some(k as f64 * g);
             let slope = slope_across(hg, Axis::X);
             let steep: Vec<bool> = slope.iter().map(|&a| a > contact).collect();
             if steep.iter().any(|&b| b) {
                 let region = dilate_mask(&steep, nw, nh, k);
-                let (ky, _) = pass(Axis::Y, Some(&region), cap, &mut out);
+                let ky = pass(Axis::Y, Some(&region), cap, &mut out)?;
                 out.stepover_y = Some(ky as f64 * g);
             }
         }
     }
-    out
+    check_flute(
+        "finishing",
+        &s.tool,
+        deepest(&out.passes, top),
+        needed_flute,
+    )?;
+    Ok(out)
+}
+
+/// The smallest tolerance (with the settings' simplification share) whose scallop share
+/// the node spacing of `dm` meets on every slope up to the cap: a default that is met.
+pub fn met_tolerance(dm: &DepthMap, s: &ToolpathSettings) -> Result<f64, ToolpathError> {
+    validate_settings(s)?;
+    let (_, hg) = target_surface(dm, s)?;
+    let hg = hg.refined(s.refine);
+    Ok(tolerance_for_scallop(
+        worst_scallop(&hg, s),
+        s.simplify_share,
+    ))
 }
 
 /// Plans the whole job: roughing (optional) and finishing, written, read back and checked.
 pub fn plan(dm: &DepthMap, s: &ToolpathSettings) -> Result<Program, ToolpathError> {
+    plan_timed(dm, s).map(|(p, _)| p)
+}
+
+/// [`plan`], with where the time went.
+pub fn plan_timed(
+    dm: &DepthMap,
+    s: &ToolpathSettings,
+) -> Result<(Program, Timing), ToolpathError> {
+    let t_start = Instant::now();
+    let mut timing = Timing::default();
     validate_settings(s)?;
     let (pl, hg) = target_surface(dm, s)?;
     let nodes = ((dm.width - 1) * s.refine + 1) * ((dm.height - 1) * s.refine + 1);
@@ -328,23 +277,19 @@ pub fn plan(dm: &DepthMap, s: &ToolpathSettings) -> Result<Program, ToolpathErro
             64 << 20
         )));
     }
-    let hg = hg.refined(s.refine);
     check_fits("finishing", &s.tool, s)?;
     if let Some(r) = &s.rough {
         check_fits("roughing", &r.tool, s)?;
     }
+    check_travel(s)?;
+    check_stock_box(&hg, s)?;
+    let hg = hg.refined(s.refine);
+    timing.target = t_start.elapsed().as_secs_f64();
     let top = s.stock.top();
-    let decimals = decimals_for(s.tolerance);
-    let quantum = 10f64.powi(-(decimals as i32));
+    let sp = split(s.tolerance, s.simplify_share);
     // X/Y round to nearest: the written point is within √2·q/2 of the planned one.
-    let slack = quantum * std::f64::consts::SQRT_2 / 2.0;
-    // The exact CL samples may lie up to ¾ of `cl_eps` above the exact CL surface (point bound
-    // plus lifts on both sides of a sample, ¼ each); that share comes out of the
-    // simplification's, or out of the scallop's when the simplification has less.
-    let cl_eps = if s.exact { 0.05 * s.tolerance } else { 0.0 };
-    let simplify = (s.simplify_share * s.tolerance - cl_eps).max(0.0);
-    let scallop_target = s.tolerance - simplify - cl_eps - quantum;
-    if scallop_target <= 0.0 {
+    let slack = sp.quantum * std::f64::consts::SQRT_2 / 2.0;
+    if sp.scallop <= 0.0 {
         return Err(ToolpathError::Setting(format!(
             "tolerance {} leaves no room for the scallop",
             s.tolerance
@@ -368,8 +313,9 @@ pub fn plan(dm: &DepthMap, s: &ToolpathSettings) -> Result<Program, ToolpathErro
         slack,
         max_len: s.link_max,
     };
-    let fin = finishing(&hg, s, slack, (scallop_target, simplify, cl_eps), &linker);
-    check_flute("finishing", &s.tool, &fin.passes, top)?;
+    // Roughing first: it is grid work (seconds at most), so its refusals come before the
+    // finishing samples.
+    let t_rough = Instant::now();
     let (rough, levels) = match &s.rough {
         None => (Vec::new(), 0),
         Some(r) => {
@@ -392,7 +338,7 @@ pub fn plan(dm: &DepthMap, s: &ToolpathSettings) -> Result<Program, ToolpathErro
                 spacing: k,
                 zigzag: s.zigzag,
                 max_gap: (s.link_max / hg.spacing).floor() as usize,
-                tol: simplify,
+                tol: sp.simplify,
             };
             let rl = Linker {
                 tool: grown,
@@ -400,16 +346,27 @@ pub fn plan(dm: &DepthMap, s: &ToolpathSettings) -> Result<Program, ToolpathErro
                 ..linker
             };
             let out = rough_passes(&lines, &cl, r.allowance, top, r.stepdown, &rl);
-            check_flute("roughing", &r.tool, &out.0, top)?;
+            check_flute(
+                "roughing",
+                &r.tool,
+                deepest(&out.0, top),
+                flute_reaching(&hg, top),
+            )?;
             out
         }
     };
+    timing.roughing = t_rough.elapsed().as_secs_f64();
+    let fin = finishing(&hg, s, slack, &sp, &linker, &mut timing)?;
+    timing.point_cpu = fin.stats.point_seconds;
+    timing.move_cpu = fin.stats.move_seconds;
+    let t_write = Instant::now();
     let highest = fin
         .passes
         .iter()
         .chain(&rough)
         .flat_map(|p| p.points.iter())
         .fold(top, |a, p| a.max(p[2]));
+    let env_top = s.machine.envelope.max[2];
     let safe_z = match s.safe_z {
         Some(z) if z.is_finite() && z > highest => z,
         Some(z) => {
@@ -417,19 +374,19 @@ pub fn plan(dm: &DepthMap, s: &ToolpathSettings) -> Result<Program, ToolpathErro
                 "safe Z {z} is not above the highest point {highest:.4} of stock and path"
             )))
         }
+        // 5 mm above everything, or as high as the travel allows when that still clears it.
+        None if highest + 5.0 > env_top && env_top >= highest + RETRACT_ROOM => env_top,
         None => highest + 5.0,
     };
     let budget = Budget {
         tolerance: s.tolerance,
-        scallop_target,
-        simplify,
-        quantum,
-        decimals,
+        scallop_target: sp.scallop,
+        simplify: sp.simplify,
+        quantum: sp.quantum,
+        decimals: sp.decimals,
         refine: s.refine,
         cl_cell_excess_bound: cells.max_spread,
-        tight_allowance: fin.tight_allowance,
-        exact: s.exact,
-        cl_eps,
+        cl_eps: sp.cl_eps,
         cl_max_lift: fin.stats.max_lift,
         cl_max_forced_lift: fin.stats.max_forced_lift,
         cl_samples: fin.stats.samples,
@@ -499,7 +456,7 @@ pub fn plan(dm: &DepthMap, s: &ToolpathSettings) -> Result<Program, ToolpathErro
         files: fsum,
         bounds,
         predicted_scallop: fin.scallop,
-        scallop_within_budget: fin.scallop <= scallop_target + 1e-12,
+        scallop_within_budget: fin.scallop <= sp.scallop + 1e-12,
         stepover_x: fin.stepover_x,
         stepover_y: fin.stepover_y,
         budget,
@@ -508,7 +465,9 @@ pub fn plan(dm: &DepthMap, s: &ToolpathSettings) -> Result<Program, ToolpathErro
         roughing_passes: rough.len(),
         roughing_levels: levels,
     };
-    Ok(Program { files, summary })
+    timing.write_check = t_write.elapsed().as_secs_f64();
+    timing.total = t_start.elapsed().as_secs_f64();
+    Ok((Program { files, summary }, timing))
 }
 
 /// Steps with unknown leading axes filled from the first known value, and their bounds.

@@ -1,11 +1,12 @@
-//! Writing the G-code text: header comments with every parameter, modal setup, spindle and
-//! dwell, passes between safe-Z retracts, tool changes, footer.
+//! Writing the G-code text: header comments that tell an operator what the program cuts and
+//! with what (stock, tools, lines, tolerance, retract height, travel), modal setup, spindle
+//! and dwell, passes between safe-Z retracts, tool changes, footer.
 
 use super::gcode::Emitter;
-use super::placement::Placement;
+use super::placement::{Miss, Placement};
 use super::raster::Pass;
 use super::tool::Tool;
-use super::{Budget, ToolpathSettings};
+use super::{Budget, Stepover, ToolpathSettings};
 use crate::depthmap::DepthMap;
 
 /// A tool and the passes it cuts.
@@ -27,70 +28,123 @@ impl Ctx<'_> {
         let s = self.s;
         let st = &s.stock;
         let b = self.budget;
-        e.comment(&format!("isomill toolpath, program: {label}"));
+        let mm = |v: f64| format!("{}", (v * 1e4).round() / 1e4 + 0.0);
         e.comment(&format!(
-            "stock {},{},{}:{},{},{}",
-            st.min[0], st.min[1], st.min[2], st.max[0], st.max[1], st.max[2]
+            "isomill toolpath: {}",
+            match label {
+                "rough" => "roughing program",
+                "finish" => "finishing program",
+                _ if s.rough.is_some() => "roughing and finishing program",
+                _ => "finishing program",
+            }
         ));
         e.comment(&format!(
-            "placement x0={:.4} y0={:.4} z0={:.4} scale={}",
-            self.pl.x0, self.pl.y0, self.pl.z0, self.pl.scale
+            "stock X {} to {}, Y {} to {}, Z {} to {} mm",
+            mm(st.min[0]),
+            mm(st.max[0]),
+            mm(st.min[1]),
+            mm(st.max[1]),
+            mm(st.min[2]),
+            mm(st.max[2])
         ));
         e.comment(&format!(
-            "depth-map {}x{} px, pixel {} mm, miss {:?}, floor margin {}, mask {}",
+            "depth-map {} x {} pixels of {} mm, scale {}, top at Z {}",
             self.dm.width,
             self.dm.height,
-            self.dm.pixel_size,
-            s.miss,
-            s.floor_margin,
-            if s.mask.is_some() { "yes" } else { "no" }
+            mm(self.dm.pixel_size),
+            self.pl.scale,
+            mm(self.pl.z0)
         ));
-        let t = &s.tool;
-        e.comment(&format!(
-            "finish tool {} flute {} F{} plunge {} S{}",
-            t.shape, t.flute_length, t.feed, t.plunge, t.spindle
-        ));
-        e.comment(&format!(
-            "finish {:?} {} stepover X {:?} Y {:?} {:?}",
-            s.direction,
-            if s.zigzag { "zigzag" } else { "one-way" },
-            self.stepover_x,
-            self.stepover_y,
-            s.stepover
-        ));
-        e.comment(&format!(
-            "tolerance {} = scallop {:.4} + simplify {:.4} + quantum {}",
-            b.tolerance, b.scallop_target, b.simplify, b.quantum
-        ));
-        e.comment(&format!(
-            "predicted scallop {:.4} for slopes up to {} deg, refine {}",
-            self.scallop, s.max_slope_deg, s.refine
-        ));
-        if let Some(r) = &s.rough {
-            let t = &r.tool;
+        e.comment(&match s.miss {
+            Miss::Keep => "missed pixels are left uncut".to_string(),
+            Miss::Floor(z) => format!(
+                "missed pixels are cut down to Z {}",
+                mm(z.unwrap_or(st.min[2] + s.floor_margin))
+            ),
+        });
+        if s.mask.is_some() {
+            e.comment("only the pixels of the cutting mask are cut");
+        }
+        let tool_lines = |e: &mut Emitter, what: &str, t: &Tool| {
             e.comment(&format!(
-                "rough tool {} flute {} F{} plunge {} S{}",
-                t.shape, t.flute_length, t.feed, t.plunge, t.spindle
+                "{what} tool {} with a {} mm flute",
+                t.shape,
+                mm(t.flute_length)
             ));
             e.comment(&format!(
-                "rough stepdown {} allowance {} stepover {:?}",
-                r.stepdown, r.allowance, r.stepover
+                "  feed {} mm/min, plunge {} mm/min, spindle {} rpm",
+                t.feed, t.plunge, t.spindle
+            ));
+        };
+        if let Some(r) = &s.rough {
+            tool_lines(e, "roughing", &r.tool);
+            e.comment(&format!(
+                "  steps of {} mm down, leaving {} mm for finishing",
+                mm(r.stepdown),
+                mm(r.allowance)
             ));
         }
+        tool_lines(e, "finishing", &s.tool);
         e.comment(&format!(
-            "safe Z {:.3}, link max {} mm, dwell {} s, tool change {:?}",
-            self.safe_z, s.link_max, s.dwell, s.tool_change
+            "  along {}, {}",
+            match (self.stepover_x, self.stepover_y) {
+                (Some(_), Some(_)) => "X, then along Y on the steep parts",
+                (None, Some(_)) => "Y",
+                _ => "X",
+            },
+            if s.zigzag {
+                "back and forth"
+            } else {
+                "one way"
+            }
         ));
-        let m = &s.machine;
+        let apart = |axis: &str, v: Option<f64>| v.map(|v| format!("{} mm along {axis}", mm(v)));
+        let spacings: Vec<String> = [apart("X", self.stepover_x), apart("Y", self.stepover_y)]
+            .into_iter()
+            .flatten()
+            .collect();
         e.comment(&format!(
-            "machine X {}..{} Y {}..{} Z {}..{}",
-            m.envelope.min[0],
-            m.envelope.max[0],
-            m.envelope.min[1],
-            m.envelope.max[1],
-            m.envelope.min[2],
-            m.envelope.max[2]
+            "  lines {} apart{}",
+            spacings.join(", "),
+            match s.stepover {
+                Stepover::Given(_) => " (given)",
+                Stepover::Scallop => "",
+            }
         ));
+        e.comment(&format!(
+            "form tolerance {} mm: scallop {} + simplification {}",
+            mm(b.tolerance),
+            mm(b.scallop_target),
+            mm(b.simplify)
+        ));
+        e.comment(&format!(
+            "  + exact CL samples {} + Z rounding {} mm",
+            mm(b.cl_eps),
+            b.quantum
+        ));
+        e.comment(&format!(
+            "predicted scallop {} mm on slopes up to {} degrees",
+            mm(self.scallop),
+            s.max_slope_deg
+        ));
+        e.comment(&format!(
+            "retracts to Z {}; moves between cuts up to {} mm stay down",
+            mm(self.safe_z),
+            mm(s.link_max)
+        ));
+        e.comment(&format!("spindle start-up pause {} s", s.dwell));
+        let m = &s.machine.envelope;
+        if m.min.iter().chain(&m.max).all(|v| v.is_finite()) {
+            e.comment(&format!(
+                "checked against the machine travel X {} to {}, Y {} to {}, Z {} to {}",
+                mm(m.min[0]),
+                mm(m.max[0]),
+                mm(m.min[1]),
+                mm(m.max[1]),
+                mm(m.min[2]),
+                mm(m.max[2])
+            ));
+        }
     }
 
     pub(super) fn write(&self, label: &str, sections: &[Section<'_>]) -> String {

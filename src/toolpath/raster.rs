@@ -5,6 +5,8 @@
 //! node along X, so the straight move between two neighbours is bounded by both end values
 //! (see `cls`); likewise for Y.
 
+use std::time::Instant;
+
 use super::cls::{segment_bound, Cells, ClGrid};
 use super::exact::{chord_excess_until, cl_point};
 use super::placement::HeightGrid;
@@ -182,6 +184,9 @@ pub struct SampleStats {
     pub max_lift: f64,
     /// Largest lift left at the depth limit (above `lift`), mm.
     pub max_forced_lift: f64,
+    /// Time in the point bounds and in the move proofs (per thread, summed), s.
+    pub point_seconds: f64,
+    pub move_seconds: f64,
 }
 
 impl SampleStats {
@@ -193,13 +198,18 @@ impl SampleStats {
         self.lifts += o.lifts;
         self.max_lift = self.max_lift.max(o.max_lift);
         self.max_forced_lift = self.max_forced_lift.max(o.max_forced_lift);
+        self.point_seconds += o.point_seconds;
+        self.move_seconds += o.move_seconds;
     }
 }
 
 impl ExactSampler<'_> {
-    fn z_at(&self, line: usize, t: f64) -> f64 {
+    fn z_at(&self, line: usize, t: f64, st: &mut SampleStats) -> f64 {
+        let t0 = Instant::now();
         let p = line_xy(self.hg, self.axis, line, t);
-        cl_point(self.hg, &self.tool, p, self.slack, self.eps).ub
+        let z = cl_point(self.hg, &self.tool, p, self.slack, self.eps).ub;
+        st.point_seconds += t0.elapsed().as_secs_f64();
+        z
     }
 
     /// The samples of line `line`; `inside(c, r)` limits cutting to a region.
@@ -221,7 +231,7 @@ impl ExactSampler<'_> {
         let mut out: Vec<Sample> = Vec::with_capacity(len);
         for k in 0..len {
             let (c, r) = cr(k);
-            let z = self.z_at(line, k as f64);
+            let z = self.z_at(line, k as f64, &mut st);
             let node = Sample {
                 t: k as f64,
                 z,
@@ -259,7 +269,12 @@ impl ExactSampler<'_> {
         let at_limit = depth >= self.max_depth;
         // Below the limit a move known to exceed `lift` is split whatever its exact excess.
         let stop = if at_limit { f64::INFINITY } else { self.lift };
+        // At the limit the excess becomes a lift whatever its size: an eighth of it is
+        // precision enough, and resolving a lift of millimetres (a move beside a cliff) to
+        // the CL share would cost thousands of boxes for no change to the program.
+        let rel = if at_limit { 0.125 } else { 0.0 };
         st.searched_moves += 1;
+        let t0 = Instant::now();
         let e = chord_excess_until(
             self.hg,
             &self.tool,
@@ -267,9 +282,10 @@ impl ExactSampler<'_> {
             xy(b.t),
             (a.z, b.z),
             self.slack,
-            self.eps,
+            (self.eps, rel),
             stop,
         );
+        st.move_seconds += t0.elapsed().as_secs_f64();
         if e <= 0.0 {
             out.push(b);
         } else if e <= self.lift || at_limit {
@@ -286,7 +302,7 @@ impl ExactSampler<'_> {
             let t = 0.5 * (a.t + b.t);
             let m = Sample {
                 t,
-                z: self.z_at(line, t),
+                z: self.z_at(line, t, st),
                 cut: a.cut && b.cut,
             };
             self.refine(line, out, m, depth + 1, st);

@@ -85,6 +85,23 @@ impl ToolShape {
         rc - (rc * rc - u * u).max(0.0).sqrt()
     }
 
+    /// The derivative of [`ToolShape::profile`] at `rho`: 0 on the flat bottom, `+inf` at
+    /// and beyond the rim of a corner arc (where the profile turns vertical).
+    pub fn profile_slope(&self, rho: f64) -> f64 {
+        let big_r = self.radius();
+        let rc = self.corner_radius();
+        let flat = big_r - rc;
+        if rho <= flat {
+            return 0.0;
+        }
+        let u = rho - flat;
+        let s2 = rc * rc - u * u;
+        if rho >= big_r || s2 <= 0.0 {
+            return f64::INFINITY;
+        }
+        u / s2.sqrt()
+    }
+
     /// The tool grown by `a` in every direction (Minkowski sum with a ball of radius `a`); its
     /// tip lies `a` below this tool's tip. Used for the stock-to-leave allowance.
     pub fn grown(&self, a: f64) -> ToolShape {

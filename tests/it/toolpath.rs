@@ -7,6 +7,7 @@ use isomill::toolpath::{
     plan, Direction, MachineEnvelope, Mask, Miss, Program, RoughSettings, Step, Stepover, Stock,
     Tool, ToolChange, ToolShape, ToolpathError, ToolpathSettings,
 };
+use isomill::toolpath::check::check_bounds;
 use rand::{Rng, SeedableRng};
 
 /// Float slack of the comparisons, mm: coordinates are printed on a 1 µm grid and re-read,
@@ -224,11 +225,22 @@ fn random_surface_ball_zigzag_never_gouges() {
     assert!((top - s.stock.top()).abs() < 1e-9);
     let json = serde_json::to_string(&p.summary).unwrap();
     assert!(json.contains("\"placement\":{\"x0\":"));
-    // Lines are at least a pixel apart: a budget finer than that is reported as not met.
+    // Lines are at least a pixel apart: a budget finer than that is reported as not met,
+    // or refused (before any sampling) with the tolerance that is met.
     s.tolerance = 0.005;
     let p = plan(&dm, &s).unwrap();
     assert!(!p.summary.scallop_within_budget);
     assert!(p.summary.predicted_scallop > p.summary.budget.scallop_target);
+    s.scallop_required = true;
+    let Err(ToolpathError::ScallopNotMet { needed, .. }) = plan(&dm, &s) else {
+        panic!("not refused")
+    };
+    s.tolerance = needed;
+    assert!(plan(&dm, &s).unwrap().summary.scallop_within_budget);
+    // The tolerance that is met on every slope up to the cap is met here.
+    s.tolerance = isomill::toolpath::met_tolerance(&dm, &s).unwrap();
+    assert!(s.tolerance >= needed - 1e-12);
+    assert!(plan(&dm, &s).unwrap().summary.scallop_within_budget);
 }
 
 /// Walls, a spike, a hole and misses (floored): a flat tool, both raster directions.
@@ -406,7 +418,21 @@ fn refuses_paths_outside_travel_and_stock() {
         min: [-100.0, -100.0, -100.0],
         max: [100.0, 100.0, 3.0],
     };
-    match plan(&dm, &s) {
+    // The default retract height stays inside the travel when there is room for it.
+    let p = plan(&dm, &s).unwrap();
+    assert!((p.summary.safe_z - 3.0).abs() < 1e-9, "{}", p.summary.safe_z);
+    // Without room above the stock top the refusal comes before planning.
+    s.machine.envelope.max[2] = 0.5;
+    assert!(matches!(
+        plan(&dm, &s),
+        Err(ToolpathError::StockOutsideTravel { axis: 'Z', .. })
+    ));
+    // The check of the written program, on its own: a lower travel top is caught on a line.
+    let env = MachineEnvelope {
+        min: [-100.0; 3],
+        max: [100.0, 100.0, 2.0],
+    };
+    match check_bounds(&p.files[0].steps, &s.stock, &env) {
         Err(ToolpathError::OutOfBounds {
             limit,
             axis,
@@ -415,20 +441,12 @@ fn refuses_paths_outside_travel_and_stock() {
             ..
         }) => {
             assert_eq!((limit, axis), ("machine travel", 'Z'));
-            assert!(value > 3.0 && line > 1);
+            assert!(value > 2.0 && line > 1);
         }
         other => panic!("expected a travel refusal, got {other:?}"),
     }
-    // A stock narrower than the image (anchored at its lower-left corner).
-    let mut s = ToolpathSettings::new(
-        Stock::new([0.0, 0.0, -8.0], [3.0, 10.0, 0.0]).unwrap(),
-        Tool::new("ball:2".parse().unwrap()),
-    );
-    s.placement = isomill::toolpath::PlacementMode::Auto {
-        anchor: isomill::toolpath::Anchor::LowerLeft,
-        top: None,
-    };
-    let e = plan(&dm, &s).unwrap_err();
+    let narrow = Stock::new([0.0, 0.0, -8.0], [3.0, 10.0, 0.0]).unwrap();
+    let e = check_bounds(&p.files[0].steps, &narrow, &MachineEnvelope::unlimited()).unwrap_err();
     assert!(
         matches!(
             e,
@@ -441,6 +459,20 @@ fn refuses_paths_outside_travel_and_stock() {
         "{e}"
     );
     assert!(e.to_string().contains("line"), "{e}");
+    // A stock narrower than the image (anchored at its lower-left corner).
+    let mut s = ToolpathSettings::new(
+        Stock::new([0.0, 0.0, -8.0], [3.0, 10.0, 0.0]).unwrap(),
+        Tool::new("ball:2".parse().unwrap()),
+    );
+    s.placement = isomill::toolpath::PlacementMode::Auto {
+        anchor: isomill::toolpath::Anchor::LowerLeft,
+        top: None,
+    };
+    let e = plan(&dm, &s).unwrap_err();
+    assert!(
+        matches!(e, ToolpathError::SurfaceOutsideStock { axis: 'X', .. }),
+        "{e}"
+    );
 }
 
 #[test]
@@ -592,32 +624,6 @@ fn refined_grid_is_the_same_target_and_tighter() {
     assert!(matches!(plan(&dm, &s), Err(ToolpathError::Setting(_))));
 }
 
-#[test]
-fn tight_bound_cuts_closer_and_never_gouges() {
-    // A smooth tilted wave at 0.1 mm pixels: the cell-max bound leaves slope·pixel extra.
-    let dm = depthmap(40, 34, 0.1, |c, r| {
-        3.0 + 0.04 * c as f32 + 0.3 * ((c as f32 * 0.15).sin() + (r as f32 * 0.2).cos())
-    });
-    let mut s = ToolpathSettings::new(stock_for(&dm, 8.0), Tool::new("ball:2".parse().unwrap()));
-    s.tolerance = 0.01;
-    // The tight grid is what finishes with the exact samples off.
-    s.exact = false;
-    s.tight = false;
-    let loose = plan(&dm, &s).unwrap();
-    s.tight = true;
-    let tight = plan(&dm, &s).unwrap();
-    assert!(tight.summary.budget.tight_allowance > 0.0);
-    let t = target(&tight, &dm, s.stock.min[2] + s.floor_margin);
-    assert_no_gouge(&tight, &t, &[(s.tool.shape, 0.0)], 0.05);
-    let clearance = |p: &Program| mean_clearance(p, &t, s.tool.shape, s.stock.top());
-    let (ct, cl) = (clearance(&tight), clearance(&loose));
-    // Measured here: 0.080 vs 0.104 mm (the rim of this small tool keeps the cell-max bound).
-    assert!(
-        ct >= -1e-7 && ct < 0.85 * cl,
-        "mean clearance tight {ct} vs cell-max {cl}"
-    );
-}
-
 /// Mean clearance (tool bottom minus target, at the closest point under the tool on a 0.1 mm
 /// grid) at the ends of the feed moves below the stock top.
 fn mean_clearance(p: &Program, t: &Target<'_>, tool: ToolShape, top: f64) -> f64 {
@@ -651,34 +657,152 @@ fn mean_clearance(p: &Program, t: &Target<'_>, tool: ToolShape, top: f64) -> f64
 
 #[test]
 fn exact_samples_cut_closest_and_never_gouge() {
-    // The tilted wave of the tight-bound test, with the default (exact) finishing samples.
+    // A smooth tilted wave at 0.1 mm pixels: the cover grid leaves slope·pixel extra here.
     let dm = depthmap(40, 34, 0.1, |c, r| {
         3.0 + 0.04 * c as f32 + 0.3 * ((c as f32 * 0.15).sin() + (r as f32 * 0.2).cos())
     });
     let mut s = ToolpathSettings::new(stock_for(&dm, 8.0), Tool::new("ball:2".parse().unwrap()));
     s.tolerance = 0.01;
-    assert!(s.exact && s.tight);
     let exact = plan(&dm, &s).unwrap();
-    s.exact = false;
-    let grid = plan(&dm, &s).unwrap();
     let b = exact.summary.budget;
-    assert!(
-        b.exact && b.cl_eps > 0.0 && b.cl_samples >= 40 * 34 / 2,
-        "{b:?}"
-    );
+    assert!(b.cl_eps > 0.0 && b.cl_samples >= 40 * 34 / 2, "{b:?}");
     assert!(
         b.scallop_target + b.simplify + b.cl_eps + b.quantum <= s.tolerance + 1e-12,
         "{b:?}"
     );
     let t = target(&exact, &dm, s.stock.min[2] + s.floor_margin);
     assert_no_gouge(&exact, &t, &[(s.tool.shape, 0.0)], 0.05);
-    let (ce, cg) = (
-        mean_clearance(&exact, &t, s.tool.shape, s.stock.top()),
-        mean_clearance(&grid, &t, s.tool.shape, s.stock.top()),
-    );
-    eprintln!("mean clearance: exact {ce:.4} mm, tight grid {cg:.4} mm");
+    let ce = mean_clearance(&exact, &t, s.tool.shape, s.stock.top());
     // The vertices sit on the CL surface within the budget's CL share plus the Z quantum;
     // the clearance is measured on a 0.1 mm grid, so it can only read high. Measured here:
-    // 0.011 vs 0.080 mm.
-    assert!(ce >= -1e-7 && ce < 0.25 * cg, "exact {ce} vs grid {cg}");
+    // 0.011 mm, where finishing on the cover grid left 0.080 (and its tighter variant 0.104).
+    assert!((-1e-7..0.02).contains(&ce), "exact {ce}");
+}
+
+/// A bowl 10 mm deep at 0.5 mm pixels (slopes to about 60°) as an EXR in `dir`.
+fn bowl_exr(dir: &std::path::Path) -> std::path::PathBuf {
+    let dm = depthmap(25, 25, 0.5, |c, r| {
+        let d2 = (c as f32 - 12.0).powi(2) + (r as f32 - 12.0).powi(2);
+        10.0 - 10.0 * (d2 / 288.0).min(1.0)
+    });
+    let p = dir.join("bowl.exr");
+    dm.write_exr(&p).unwrap();
+    p
+}
+
+/// `isomill toolpath DEPTH --out OUT ARGS…` in process: the written files, or the error
+/// with its causes.
+fn toolpath_cli(depth: &std::path::Path, out: &std::path::Path, args: &[&str]) -> Result<Program, String> {
+    use clap::Parser;
+    let mut v = vec![
+        "isomill".to_string(),
+        "toolpath".into(),
+        depth.display().to_string(),
+        "--out".into(),
+        out.display().to_string(),
+    ];
+    v.extend(args.iter().map(|s| s.to_string()));
+    let cli = isomill::cli::Cli::try_parse_from(v).map_err(|e| e.to_string())?;
+    let isomill::cli::Command::Toolpath(a) = cli.command else {
+        panic!("not a toolpath command")
+    };
+    isomill::cli::toolpath::plan_file(&a)
+        .map(|(p, _)| p)
+        .map_err(|e| format!("{e:#}"))
+}
+
+/// The number after `flag` in `msg`.
+fn value_after(msg: &str, flag: &str) -> String {
+    let at = msg.find(flag).unwrap_or_else(|| panic!("no {flag} in: {msg}")) + flag.len();
+    msg[at..]
+        .trim_start()
+        .split(|c: char| c.is_whitespace() || c == ')')
+        .next()
+        .unwrap()
+        .to_string()
+}
+
+#[test]
+fn refusals_come_first_name_their_flag_and_the_value_that_passes() {
+    let dir = tempfile::tempdir().unwrap();
+    let depth = bowl_exr(dir.path());
+    let out = dir.path().join("job.nc");
+    let refused = |args: &[&str], flag: &str| -> String {
+        let e = toolpath_cli(&depth, &out, args).expect_err("refused");
+        assert!(e.contains(flag), "{args:?}: no {flag} in: {e}");
+        assert!(!out.exists(), "{args:?}: an output file after a refusal");
+        e
+    };
+    let passes = |args: &[&str]| -> Program {
+        let p = toolpath_cli(&depth, &out, args).unwrap_or_else(|e| panic!("{args:?}: {e}"));
+        assert!(out.exists());
+        std::fs::remove_file(&out).unwrap();
+        p
+    };
+    // The flute (3 × 2 mm) against a bowl 10 mm deep, and the flute that passes.
+    let e = refused(&["--tool", "ball:2"], "--flute");
+    let flute = value_after(&e, "--flute");
+    let ok = ["--tool", "ball:2", "--flute", &flute];
+    let p = passes(&ok);
+    // The default tolerance is one the pixel meets.
+    assert!(p.summary.scallop_within_budget);
+    assert!(p.summary.budget.tolerance > 0.02);
+    // A tolerance finer than the pixel allows, and the one that passes.
+    let e = refused(&[&ok[..], &["--tolerance", "0.02"]].concat(), "--tolerance");
+    let t = value_after(&e, "--tolerance");
+    assert!(passes(&[&ok[..], &["--tolerance", &t]].concat()).summary.scallop_within_budget);
+    // A tool wider than the stock.
+    refused(&[&ok[..], &["--stock", "0,0,-12:1,12,0"]].concat(), "--stock");
+    // A stock too shallow for the surface, and the stock that passes.
+    let e = refused(&[&ok[..], &["--stock", "0,0,-5:12,12,0"]].concat(), "--stock");
+    let st = value_after(&e, "--stock");
+    passes(&[&ok[..], &["--stock", &st]].concat());
+    // A travel too small for the stock, and the stock or travel that passes.
+    let e = refused(&[&ok[..], &["--travel", "300,200,8"]].concat(), "--travel");
+    let tr = value_after(&e, "--travel");
+    passes(&[&ok[..], &["--travel", &tr]].concat());
+    // The README's machine with the default stock.
+    let p = passes(&[&ok[..], &["--travel", "300,200,80"]].concat());
+    let b = p.summary.bounds;
+    assert!(b.max.iter().all(|&v| v <= 1e-9) && b.min[2] >= -80.0, "{b:?}");
+    // A mask of the wrong size.
+    let mask = dir.path().join("m.png");
+    isomill::image::write_png_gray8(&mask, 3, 2, &[1; 6]).unwrap();
+    refused(&[&ok[..], &["--mask", mask.to_str().unwrap()]].concat(), "--mask");
+}
+
+#[test]
+fn header_comments_are_for_people() {
+    let dm = random_relief(4, 16, 14);
+    let mut s = ToolpathSettings::new(stock_for(&dm, 8.0), Tool::new("ball:2".parse().unwrap()));
+    s.rough = Some(RoughSettings {
+        tool: Tool::new("flat:2".parse().unwrap()),
+        stepdown: 1.5,
+        allowance: 0.3,
+        stepover: None,
+    });
+    let p = plan(&dm, &s).unwrap();
+    let header: Vec<&str> = p.files[0]
+        .text
+        .lines()
+        .take_while(|l| l.starts_with('('))
+        .collect();
+    let text = header.join("\n");
+    for want in [
+        "roughing and finishing",
+        "stock X 0 to",
+        "missed pixels are cut down to Z -7",
+        "finishing tool ball:2 with a 6 mm flute",
+        "roughing tool flat:2",
+        "form tolerance",
+        "retracts to Z",
+    ] {
+        assert!(text.contains(want), "no `{want}` in:\n{text}");
+    }
+    // No Rust debug output: no `Floor(`, `Some(`, `Scallop`, `X {`.
+    for bad in ["Floor", "Some", "None", "Scallop", "Pause", "{", "="] {
+        assert!(!text.contains(bad), "`{bad}` in:\n{text}");
+    }
+    // Every header line is whole (the emitter truncates at 79 characters).
+    assert!(header.iter().all(|l| l.len() < 79 && l.ends_with(')')), "{text}");
 }

@@ -1,9 +1,12 @@
-//! The CL-surface benchmark the lead's `isomill bench toolpath` calls (measured, never
-//! asserted).
+//! The cover grid's speed and excess on a seeded random surface, for `isomill bench
+//! toolpath` (measured, never asserted).
 
-use super::cls::{cl_grid_with, lift32, pad_for, uses_f32, Cells, Cover, Kernel};
-use super::placement::HeightGrid;
-use super::tight::tight_cl;
+use crate::toolpath::cls::{
+    cl_grid_with, lift32, pad_for, sampled_drop, uses_f32, Cells, Cover, Kernel,
+};
+use crate::toolpath::placement::HeightGrid;
+use crate::toolpath::ToolShape;
+use super::cpu::process_cpu_seconds;
 use serde::Serialize;
 
 /// What [`bench_cl_surface`] measured.
@@ -32,20 +35,6 @@ pub struct BenchReport {
     pub margin_mm: Option<f64>,
     pub over_f64_max: Option<f64>,
     pub over_f64_min: Option<f64>,
-    /// The same for min(cell-max, tight) ([`super::tight`]), and the tight grid's own time.
-    pub tight_seconds: f64,
-    pub tight_excess_mean: f64,
-    pub tight_excess_max: f64,
-    pub tight_excess_min: f64,
-}
-
-/// User + system CPU seconds of this process (Linux /proc, 100 ticks/s).
-fn cpu_time() -> Option<f64> {
-    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
-    let rest = stat.rsplit_once(')')?.1;
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
-    Some(ticks / 100.0)
 }
 
 /// Times the CL surface of a `size`×`size` seeded random height grid at `pixel_mm` (no
@@ -53,7 +42,7 @@ fn cpu_time() -> Option<f64> {
 pub fn bench_cl_surface(
     size: usize,
     pixel_mm: f64,
-    tool: &super::ToolShape,
+    tool: &ToolShape,
     kernel: Kernel,
 ) -> BenchReport {
     use rand::{Rng, SeedableRng};
@@ -81,12 +70,12 @@ pub fn bench_cl_surface(
         ay: 0,
         slack: 0.0,
     };
-    let c0 = cpu_time();
+    let c0 = process_cpu_seconds();
     let t0 = std::time::Instant::now();
     let cells = Cells::new(&hg, pad_for(tool, pixel_mm, cover));
     let cl = cl_grid_with(&hg, &cells, tool, cover, kernel);
     let seconds = t0.elapsed().as_secs_f64();
-    let cpu_seconds = c0.zip(cpu_time()).map(|(a, b)| b - a);
+    let cpu_seconds = c0.zip(process_cpu_seconds()).map(|(a, b)| b - a);
     let narrow = uses_f32(tool, pixel_mm, cover, kernel)
         .then(|| lift32(&cells, tool, cover))
         .flatten();
@@ -101,24 +90,16 @@ pub fn bench_cl_surface(
         }
         None => (None, None),
     };
-    let t1 = std::time::Instant::now();
-    let (tight, _) = tight_cl(&hg, tool, cover);
-    let tight_seconds = t1.elapsed().as_secs_f64();
     let (mut sum, mut max, mut min) = (0.0, f64::NEG_INFINITY, f64::INFINITY);
-    let (mut tsum, mut tmax, mut tmin) = (0.0, f64::NEG_INFINITY, f64::INFINITY);
     let probes = 200;
     for _ in 0..probes {
         let (c, r) = (rng.random_range(0..n), rng.random_range(0..n));
         let (x, y) = hg.node_xy(c as f64, r as f64);
-        let lb = super::cls::sampled_drop(&hg, tool, x, y, 4);
+        let lb = sampled_drop(&hg, tool, x, y, 4);
         let d = cl.at(c, r) - lb;
         sum += d;
         max = f64::max(max, d);
         min = f64::min(min, d);
-        let t = cl.at(c, r).min(tight.at(c, r)) - lb;
-        tsum += t;
-        tmax = f64::max(tmax, t);
-        tmin = f64::min(tmin, t);
     }
     BenchReport {
         excess_mean: sum / probes as f64,
@@ -127,10 +108,6 @@ pub fn bench_cl_surface(
         margin_mm: narrow,
         over_f64_max,
         over_f64_min,
-        tight_seconds,
-        tight_excess_mean: tsum / probes as f64,
-        tight_excess_max: tmax,
-        tight_excess_min: tmin,
         size: n,
         pixel_mm,
         tool: tool.to_string(),
