@@ -3,7 +3,7 @@
 //! `cargo run --release --example toolpath_bench [size] [pixel_mm] [tool]`: the CL surface of a
 //! seeded random size×size grid (defaults 1024, 0.1, ball:6), automatic kernel and deque alone.
 //! `cargo run --release --example toolpath_bench plan [size]`: a whole plan (roughing flat:6,
-//! finishing ball:6, tolerance 0.01) of a synthetic relief.
+//! finishing ball:6 at scallop 0.02) of the steep dome of `isomill bench toolpath`.
 
 use isomill::bench::cl_surface::bench_cl_surface;
 use isomill::toolpath::Kernel;
@@ -36,35 +36,7 @@ fn main() {
 
 fn plan(n: usize) {
     use isomill::toolpath::*;
-    let z: Vec<f32> = (0..n * n)
-        .map(|i| {
-            let (c, r) = ((i % n) as f32 / n as f32, (i / n) as f32 / n as f32);
-            let d = ((c - 0.5).powi(2) + (r - 0.5).powi(2)).sqrt();
-            if d > 0.45 {
-                f32::INFINITY
-            } else {
-                20.0 - 8.0 * (1.0 - d / 0.45) + 0.5 * (c * 40.0).sin() * (r * 30.0).cos()
-            }
-        })
-        .collect();
-    let dm = isomill::depthmap::DepthMap {
-        width: n,
-        height: n,
-        z,
-        normal: vec![[0.0; 3]; n * n],
-        pixel_size: 0.1,
-        origin: glam::DVec3::ZERO,
-        right: glam::DVec3::X,
-        down: glam::DVec3::NEG_Y,
-        view: glam::DVec3::NEG_Z,
-        iso: 0.0,
-        interpolant: "synthetic".into(),
-        tolerance: 0.0,
-    };
-    let e = n as f64 * 0.1 + 2.0;
-    let stock = Stock::new([-2.0, -2.0, -15.0], [e, e, 0.0]).expect("stock");
-    let mut s = ToolpathSettings::new(stock, Tool::new("ball:6".parse().expect("tool")));
-    s.tolerance = 0.01;
+    let (dm, mut s) = isomill::bench::toolpath::steep_case(n);
     s.rough = Some(RoughSettings {
         tool: Tool::new("flat:6".parse().expect("tool")),
         stepdown: 2.0,

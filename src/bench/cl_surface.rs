@@ -1,12 +1,12 @@
 //! The cover grid's speed and excess on a seeded random surface, for `isomill bench
 //! toolpath` (measured, never asserted).
 
+use super::cpu::process_cpu_seconds;
 use crate::toolpath::cls::{
     cl_grid_with, lift32, pad_for, sampled_drop, uses_f32, Cells, Cover, Kernel,
 };
 use crate::toolpath::placement::HeightGrid;
 use crate::toolpath::ToolShape;
-use super::cpu::process_cpu_seconds;
 use serde::Serialize;
 
 /// What [`bench_cl_surface`] measured.

@@ -15,12 +15,12 @@ use std::time::Instant;
 use thiserror::Error;
 
 use super::chart::{Marker, Point, ScatterChart, Series};
+use super::cl_surface::{bench_cl_surface, BenchReport};
 use super::csv::{num, Table};
 use crate::cutcheck::stream::{stream_in_memory, StreamError};
 use crate::cutcheck::CutTarget;
 use crate::depthmap::DepthMap;
 use crate::render::{render, Interpolant, RenderSettings, Search};
-use super::cl_surface::{bench_cl_surface, BenchReport};
 use crate::toolpath::{
     met_tolerance, plan, plan_timed, tolerance_for_scallop, Kernel, Stock, Tool, ToolShape,
     ToolpathSettings,
@@ -94,10 +94,7 @@ impl ToolpathPlan {
             pixel_mm: 0.2,
             voxel_mm: 1.0,
             refine: 1,
-            plans: vec![
-                PlanCase::DemoDepthMap,
-                PlanCase::Steep { size: STEEP_SIZE },
-            ],
+            plans: vec![PlanCase::DemoDepthMap, PlanCase::Steep { size: STEEP_SIZE }],
         }
     }
 
@@ -433,7 +430,7 @@ fn demo_case() -> Result<(DepthMap, ToolpathSettings), ToolpathBenchError> {
 
 /// A dome 40 mm high over a disc of 0.45 of the side, its walls vertical at the rim, on a
 /// flat floor (every pixel a hit); a 6 mm ball at scallop 0.02 mm.
-fn steep_case(size: usize) -> (DepthMap, ToolpathSettings) {
+pub fn steep_case(size: usize) -> (DepthMap, ToolpathSettings) {
     let n = size.max(8);
     let ps = 0.1;
     let h = 40.0f64;
@@ -441,7 +438,11 @@ fn steep_case(size: usize) -> (DepthMap, ToolpathSettings) {
         .map(|i| {
             let (c, r) = ((i % n) as f64 / n as f64, (i / n) as f64 / n as f64);
             let d = ((c - 0.5).powi(2) + (r - 0.5).powi(2)).sqrt() / 0.45;
-            let height = if d < 1.0 { h * (1.0 - d * d).sqrt() } else { 0.0 };
+            let height = if d < 1.0 {
+                h * (1.0 - d * d).sqrt()
+            } else {
+                0.0
+            };
             (h - height) as f32
         })
         .collect();
@@ -560,4 +561,3 @@ fn plan_cases(
     table.write(&out.join("toolpath_plans.csv"))?;
     Ok(summary)
 }
-

@@ -258,7 +258,10 @@ pub fn split_for_scallop(scallop: f64, tolerance: Option<f64>) -> anyhow::Result
         }
         None => {
             let share = 0.25;
-            Ok((crate::toolpath::tolerance_for_scallop(scallop, share), share))
+            Ok((
+                crate::toolpath::tolerance_for_scallop(scallop, share),
+                share,
+            ))
         }
     }
 }
@@ -439,9 +442,7 @@ fn refusal(e: ToolpathError, args: &ToolpathArgs, s: &ToolpathSettings) -> anyho
                 _ => format!("pass {travel}"),
             }
         }
-        ToolpathError::SurfaceOutsideStock {
-            axis, lo, hi, ..
-        } => {
+        ToolpathError::SurfaceOutsideStock { axis, lo, hi, .. } => {
             let mut st = s.stock;
             let a = "XYZ".find(*axis).unwrap_or(2);
             // A millimetre under the surface's lowest point, or beyond its extent.
@@ -454,10 +455,9 @@ fn refusal(e: ToolpathError, args: &ToolpathArgs, s: &ToolpathSettings) -> anyho
         ToolpathError::OutOfBounds { limit, .. } if *limit == "machine travel" => {
             "pass a --travel that holds the program, or move the --stock".to_string()
         }
-        ToolpathError::MaskSize { depthmap, .. } => format!(
-            "pass a --mask of {}×{} pixels",
-            depthmap.0, depthmap.1
-        ),
+        ToolpathError::MaskSize { depthmap, .. } => {
+            format!("pass a --mask of {}×{} pixels", depthmap.0, depthmap.1)
+        }
         _ => return anyhow::Error::new(e),
     };
     anyhow::anyhow!("{e}: {fix}")
@@ -465,16 +465,11 @@ fn refusal(e: ToolpathError, args: &ToolpathArgs, s: &ToolpathSettings) -> anyho
 
 /// `X0,Y0,Z0:X1,Y1,Z1` of a stock, as `--stock` takes it.
 fn stock_flag(st: &Stock) -> String {
-    let v = |x: f64| format!("{}", (x * 1e3).round() / 1e3 + 0.0);
-    format!(
-        "{},{},{}:{},{},{}",
-        v(st.min[0]),
-        v(st.min[1]),
-        v(st.min[2]),
-        v(st.max[0]),
-        v(st.max[1]),
-        v(st.max[2])
-    )
+    let corner = |c: &[f64; 3]| {
+        c.map(|x| format!("{}", (x * 1e3).round() / 1e3 + 0.0))
+            .join(",")
+    };
+    format!("{}:{}", corner(&st.min), corner(&st.max))
 }
 
 /// Reads, plans and writes; returns the program (for callers that go on).

@@ -392,9 +392,8 @@ fn point_rect(pr: &Prof, p: (f64, f64), b: &Rect, lb: &mut f64) -> f64 {
     if let Some((f, (fu, fv))) = pr.with_gradient((c.0 - p.0, c.1 - p.1)) {
         let val = zc - f;
         *lb = lb.max(val);
-        let tangent = val
-            + 0.5 * ((su - fu).abs() * (b.u1 - b.u0) + (sv - fv).abs() * (b.v1 - b.v0))
-            + twist;
+        let tangent =
+            val + 0.5 * ((su - fu).abs() * (b.u1 - b.u0) + (sv - fv).abs() * (b.v1 - b.v0)) + twist;
         prism = prism.min(tangent);
     }
     // The box's point nearest the axis is where the tool is lowest: often the best contact.

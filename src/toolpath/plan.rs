@@ -9,8 +9,8 @@ use super::gcode::read_program;
 use super::motion::{estimate, Step};
 use super::placement::{height_grid, resolve, validate_depthmap, HeightGrid, Placement};
 use super::preflight::{
-    check_fits, check_stock_box, check_travel, split, tolerance_for_scallop, validate_settings, worst_scallop,
-    Split, RETRACT_ROOM,
+    check_fits, check_stock_box, check_travel, split, tolerance_for_scallop, validate_settings,
+    worst_scallop, Split, RETRACT_ROOM,
 };
 use super::program::{Ctx, Section};
 use super::raster::{
@@ -261,10 +261,7 @@ pub fn plan(dm: &DepthMap, s: &ToolpathSettings) -> Result<Program, ToolpathErro
 }
 
 /// [`plan`], with where the time went.
-pub fn plan_timed(
-    dm: &DepthMap,
-    s: &ToolpathSettings,
-) -> Result<(Program, Timing), ToolpathError> {
+pub fn plan_timed(dm: &DepthMap, s: &ToolpathSettings) -> Result<(Program, Timing), ToolpathError> {
     let t_start = Instant::now();
     let mut timing = Timing::default();
     validate_settings(s)?;

@@ -38,15 +38,14 @@ impl Ctx<'_> {
                 _ => "finishing program",
             }
         ));
-        e.comment(&format!(
-            "stock X {} to {}, Y {} to {}, Z {} to {} mm",
-            mm(st.min[0]),
-            mm(st.max[0]),
-            mm(st.min[1]),
-            mm(st.max[1]),
-            mm(st.min[2]),
-            mm(st.max[2])
-        ));
+        // `X a to b, Y c to d, Z e to f`.
+        let spans = |lo: &[f64; 3], hi: &[f64; 3]| {
+            (0..3)
+                .map(|a| format!("{} {} to {}", ["X", "Y", "Z"][a], mm(lo[a]), mm(hi[a])))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        e.comment(&format!("stock {} mm", spans(&st.min, &st.max)));
         e.comment(&format!(
             "depth-map {} x {} pixels of {} mm, scale {}, top at Z {}",
             self.dm.width,
@@ -136,13 +135,8 @@ impl Ctx<'_> {
         let m = &s.machine.envelope;
         if m.min.iter().chain(&m.max).all(|v| v.is_finite()) {
             e.comment(&format!(
-                "checked against the machine travel X {} to {}, Y {} to {}, Z {} to {}",
-                mm(m.min[0]),
-                mm(m.max[0]),
-                mm(m.min[1]),
-                mm(m.max[1]),
-                mm(m.min[2]),
-                mm(m.max[2])
+                "checked against the machine travel {}",
+                spans(&m.min, &m.max)
             ));
         }
     }

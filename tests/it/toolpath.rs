@@ -3,11 +3,11 @@
 
 use glam::DVec3;
 use isomill::depthmap::DepthMap;
+use isomill::toolpath::check::check_bounds;
 use isomill::toolpath::{
     plan, Direction, MachineEnvelope, Mask, Miss, Program, RoughSettings, Step, Stepover, Stock,
     Tool, ToolChange, ToolShape, ToolpathError, ToolpathSettings,
 };
-use isomill::toolpath::check::check_bounds;
 use rand::{Rng, SeedableRng};
 
 /// Float slack of the comparisons, mm: coordinates are printed on a 1 µm grid and re-read,
@@ -420,7 +420,11 @@ fn refuses_paths_outside_travel_and_stock() {
     };
     // The default retract height stays inside the travel when there is room for it.
     let p = plan(&dm, &s).unwrap();
-    assert!((p.summary.safe_z - 3.0).abs() < 1e-9, "{}", p.summary.safe_z);
+    assert!(
+        (p.summary.safe_z - 3.0).abs() < 1e-9,
+        "{}",
+        p.summary.safe_z
+    );
     // Without room above the stock top the refusal comes before planning.
     s.machine.envelope.max[2] = 0.5;
     assert!(matches!(
@@ -692,7 +696,11 @@ fn bowl_exr(dir: &std::path::Path) -> std::path::PathBuf {
 
 /// `isomill toolpath DEPTH --out OUT ARGS…` in process: the written files, or the error
 /// with its causes.
-fn toolpath_cli(depth: &std::path::Path, out: &std::path::Path, args: &[&str]) -> Result<Program, String> {
+fn toolpath_cli(
+    depth: &std::path::Path,
+    out: &std::path::Path,
+    args: &[&str],
+) -> Result<Program, String> {
     use clap::Parser;
     let mut v = vec![
         "isomill".to_string(),
@@ -713,7 +721,10 @@ fn toolpath_cli(depth: &std::path::Path, out: &std::path::Path, args: &[&str]) -
 
 /// The number after `flag` in `msg`.
 fn value_after(msg: &str, flag: &str) -> String {
-    let at = msg.find(flag).unwrap_or_else(|| panic!("no {flag} in: {msg}")) + flag.len();
+    let at = msg
+        .find(flag)
+        .unwrap_or_else(|| panic!("no {flag} in: {msg}"))
+        + flag.len();
     msg[at..]
         .trim_start()
         .split(|c: char| c.is_whitespace() || c == ')')
@@ -750,11 +761,21 @@ fn refusals_come_first_name_their_flag_and_the_value_that_passes() {
     // A tolerance finer than the pixel allows, and the one that passes.
     let e = refused(&[&ok[..], &["--tolerance", "0.02"]].concat(), "--tolerance");
     let t = value_after(&e, "--tolerance");
-    assert!(passes(&[&ok[..], &["--tolerance", &t]].concat()).summary.scallop_within_budget);
+    assert!(
+        passes(&[&ok[..], &["--tolerance", &t]].concat())
+            .summary
+            .scallop_within_budget
+    );
     // A tool wider than the stock.
-    refused(&[&ok[..], &["--stock", "0,0,-12:1,12,0"]].concat(), "--stock");
+    refused(
+        &[&ok[..], &["--stock", "0,0,-12:1,12,0"]].concat(),
+        "--stock",
+    );
     // A stock too shallow for the surface, and the stock that passes.
-    let e = refused(&[&ok[..], &["--stock", "0,0,-5:12,12,0"]].concat(), "--stock");
+    let e = refused(
+        &[&ok[..], &["--stock", "0,0,-5:12,12,0"]].concat(),
+        "--stock",
+    );
     let st = value_after(&e, "--stock");
     passes(&[&ok[..], &["--stock", &st]].concat());
     // A travel too small for the stock, and the stock or travel that passes.
@@ -764,11 +785,17 @@ fn refusals_come_first_name_their_flag_and_the_value_that_passes() {
     // The README's machine with the default stock.
     let p = passes(&[&ok[..], &["--travel", "300,200,80"]].concat());
     let b = p.summary.bounds;
-    assert!(b.max.iter().all(|&v| v <= 1e-9) && b.min[2] >= -80.0, "{b:?}");
+    assert!(
+        b.max.iter().all(|&v| v <= 1e-9) && b.min[2] >= -80.0,
+        "{b:?}"
+    );
     // A mask of the wrong size.
     let mask = dir.path().join("m.png");
     isomill::image::write_png_gray8(&mask, 3, 2, &[1; 6]).unwrap();
-    refused(&[&ok[..], &["--mask", mask.to_str().unwrap()]].concat(), "--mask");
+    refused(
+        &[&ok[..], &["--mask", mask.to_str().unwrap()]].concat(),
+        "--mask",
+    );
 }
 
 #[test]
@@ -804,5 +831,8 @@ fn header_comments_are_for_people() {
         assert!(!text.contains(bad), "`{bad}` in:\n{text}");
     }
     // Every header line is whole (the emitter truncates at 79 characters).
-    assert!(header.iter().all(|l| l.len() < 79 && l.ends_with(')')), "{text}");
+    assert!(
+        header.iter().all(|l| l.len() < 79 && l.ends_with(')')),
+        "{text}"
+    );
 }
