@@ -280,6 +280,16 @@ fn walls_spikes_holes_flat_and_both_directions() {
     assert_no_gouge(&p, &target(&p, &dm, miss), &[(s.tool.shape, 0.0)], 0.08);
 }
 
+/// Roughing with a 2 mm flat in 1.5 mm steps, leaving 0.3 mm.
+fn rough_flat2() -> RoughSettings {
+    RoughSettings {
+        tool: Tool::new("flat:2".parse().unwrap()),
+        stepdown: 1.5,
+        allowance: 0.3,
+        stepover: None,
+    }
+}
+
 #[test]
 fn wide_bull_one_way_with_roughing_pause() {
     let dm = walls(26, 22);
@@ -289,12 +299,7 @@ fn wide_bull_one_way_with_roughing_pause() {
     );
     s.zigzag = false;
     s.direction = Direction::Y;
-    s.rough = Some(RoughSettings {
-        tool: Tool::new("flat:2".parse().unwrap()),
-        stepdown: 1.5,
-        allowance: 0.3,
-        stepover: None,
-    });
+    s.rough = Some(rough_flat2());
     let p = plan(&dm, &s).unwrap();
     assert_eq!(p.files.len(), 1);
     assert!(p.files[0].text.contains("\nM0\n") && p.files[0].text.contains("(MSG,Change tool"));
@@ -802,12 +807,7 @@ fn refusals_come_first_name_their_flag_and_the_value_that_passes() {
 fn header_comments_are_for_people() {
     let dm = random_relief(4, 16, 14);
     let mut s = ToolpathSettings::new(stock_for(&dm, 8.0), Tool::new("ball:2".parse().unwrap()));
-    s.rough = Some(RoughSettings {
-        tool: Tool::new("flat:2".parse().unwrap()),
-        stepdown: 1.5,
-        allowance: 0.3,
-        stepover: None,
-    });
+    s.rough = Some(rough_flat2());
     let p = plan(&dm, &s).unwrap();
     let header: Vec<&str> = p.files[0]
         .text
