@@ -16,6 +16,7 @@ pub mod tables;
 pub mod targets;
 pub mod toolpath;
 pub mod truth;
+pub mod views;
 
 use std::path::PathBuf;
 

@@ -109,6 +109,7 @@ pub struct Plan {
     pub repeats: usize,
     pub misses: MissesPlan,
     pub speed: SpeedPlan,
+    pub views: super::views::ViewsPlan,
     /// Size of one chart panel, px.
     pub panel: (u32, u32),
 }
@@ -169,6 +170,7 @@ impl Plan {
                 interpolants: all_interpolants(),
                 search: SearchCase::exact(FINE_TOL_MM),
             },
+            views: super::views::ViewsPlan::full(),
             panel: (900, 640),
         }
     }
@@ -204,6 +206,7 @@ impl Plan {
                 interpolants: two,
                 search: SearchCase::exact(FINE_TOL_MM),
             },
+            views: super::views::ViewsPlan::quick(),
             panel: (520, 380),
         }
     }

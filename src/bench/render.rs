@@ -1,8 +1,8 @@
 //! `isomill bench render`: renders phantoms with known surfaces under every setting of the
 //! plan and measures accuracy (against the analytic surface), robustness (fixed steps against
 //! the exact search) and throughput, and times the searches alone ([`super::stepping`]).
-//! Writes `render.csv`, `render.png`, `misses.csv`, `speed.csv` and `summary.txt` into the
-//! output directory, each as soon as its stage ends.
+//! Writes `render.csv`, `render.png`, `misses.csv`, `speed.csv`, `views.csv`, `views.png` and
+//! `summary.txt` into the output directory, each as soon as its stage ends.
 
 use std::io::Write;
 use std::path::Path;
@@ -102,6 +102,8 @@ pub struct BenchReport {
     pub speed: Vec<SpeedRun>,
     /// The searches timed alone, per accuracy phantom.
     pub searches: Vec<SearchTiming>,
+    /// Throughput against view angle.
+    pub views: Vec<super::views::ViewRun>,
 }
 
 fn render_one(
@@ -364,12 +366,14 @@ pub fn run(
     tables::misses_table(&misses)?.write(&out.join("misses.csv"))?;
     let speed = speed(plan, log)?;
     tables::speed_table(&speed)?.write(&out.join("speed.csv"))?;
+    let views = super::views::run(&plan.views, out, log)?;
     let report = BenchReport {
         plan: plan.name,
         renders,
         misses,
         speed,
         searches,
+        views,
     };
     let summary = targets::summary(&report);
     let path = out.join("summary.txt");

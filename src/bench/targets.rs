@@ -20,10 +20,13 @@ use crate::render::{Interpolant, Search};
 use super::plan::{BLUR_MM, FINE_TOL_MM};
 use super::render::{BenchReport, RenderRun, SpeedRun};
 use super::stepping::{SearchTiming, SUBSET_STRIDE};
+use super::views::ViewRun;
 
 pub const SPEEDUP_TARGET: f64 = 20.0;
 pub const RAYS_PER_SECOND_TARGET: f64 = 2.0e6;
 pub const BSPLINE_RMS_RATIO_TARGET: f64 = 0.6;
+/// An oblique view's rays per second, at least this share of the axis view's.
+pub const OBLIQUE_SHARE_TARGET: f64 = 0.5;
 /// The throughput target's case: a 512×512 depth-map on 2 cores.
 const TARGET_IMAGE: [usize; 2] = [512, 512];
 const TARGET_THREADS: usize = 2;
@@ -245,11 +248,44 @@ pub fn cpu_note(s: &SpeedRun) -> String {
     }
 }
 
+/// Each oblique view's rate against the axis view's (the sweep's first), same run, same
+/// volume and pixel size: wall, and per CPU-second where the platform reports it.
+pub fn check_views(views: &[ViewRun]) -> Vec<Check> {
+    let target = format!(
+        "oblique views ≥ {OBLIQUE_SHARE_TARGET}× the axis view's rays/s (same volume and pixel size)"
+    );
+    let Some(axis) = views.first().filter(|v| v.angle_deg == 0.0) else {
+        return Vec::new();
+    };
+    views[1..]
+        .iter()
+        .map(|v| {
+            let wall = v.rays_per_second / axis.rays_per_second;
+            let cpu = v
+                .rays_per_cpu_second()
+                .zip(axis.rays_per_cpu_second())
+                .map(|(a, b)| a / b);
+            Check {
+                verdict: verdict(wall >= OBLIQUE_SHARE_TARGET),
+                target: target.clone(),
+                case: format!("{}° from -y", v.angle_deg),
+                detail: format!(
+                    "{wall:.2}× wall ({:.2} vs {:.2} M rays/s){}",
+                    v.rays_per_second / 1e6,
+                    axis.rays_per_second / 1e6,
+                    cpu.map_or(String::new(), |c| format!(", {c:.2}× per CPU-second"))
+                ),
+            }
+        })
+        .collect()
+}
+
 pub fn check_all(report: &BenchReport) -> Vec<Check> {
     let mut v = check_exact_speedup(&report.renders);
     v.extend(check_search_speedup(&report.searches));
     v.extend(check_throughput(&report.speed));
     v.extend(check_bspline_accuracy(&report.renders));
+    v.extend(check_views(&report.views));
     v
 }
 
@@ -347,6 +383,26 @@ pub fn summary(report: &BenchReport) -> String {
             );
         }
     }
+    if !report.views.is_empty() {
+        let _ = writeln!(
+            s,
+            "\nthroughput against view angle (whole render, median of repeats):"
+        );
+        for v in &report.views {
+            let _ = writeln!(
+                s,
+                "{:>5}° {}x{} px: {:.4} s, {:.2} M rays/s, {} M rays per CPU-second, {} hits",
+                v.angle_deg,
+                v.width,
+                v.height,
+                v.seconds,
+                v.rays_per_second / 1e6,
+                v.rays_per_cpu_second()
+                    .map_or("-".into(), |r| format!("{:.2}", r / 1e6)),
+                v.hits
+            );
+        }
+    }
     let _ = writeln!(s, "\ntargets:");
     for c in check_all(report) {
         let _ = writeln!(s, "{c}");
@@ -433,6 +489,7 @@ mod tests {
             misses: vec![],
             speed: vec![],
             searches: vec![],
+            views: vec![],
         };
         let text = summary(&report);
         assert!(text.contains("SKIP exact search"), "{text}");

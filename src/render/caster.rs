@@ -19,7 +19,7 @@ use glam::DVec3;
 use super::field::Field;
 use super::kernel::Kernel;
 use super::search::first_crossing;
-use super::skip::{Skip, LEVEL_SIZE};
+use super::skip::{Skip, LEVEL_SHIFT, LEVEL_SIZE};
 use super::{Interpolant, Search};
 use crate::volume::Volume;
 
@@ -154,15 +154,23 @@ pub fn cast(scene: &Scene, ray: &Ray) -> Option<Hit> {
         (Search::Exact, Some(m)) => {
             // The fixed-axis reduction of the column is shared by all its cells.
             let mut col = None;
-            walk_column(scene, o, d, m, tn, tf, |cell, ta, tb| {
+            let forward = d[m] > 0.0;
+            walk_column(scene, o, d, m, tn, tf, |cell, ta, tb, whole| {
                 let seg = tb - ta;
                 let col = col.get_or_insert_with(|| {
                     let c = DVec3::new(cell[0] as f64, cell[1] as f64, cell[2] as f64);
                     field.column(cell, o - c, m)
                 });
-                let am = o[m] + d[m] * ta - cell[m] as f64;
-                let mut poly = field.column_poly(col, cell[m], am, d[m] * seg);
-                poly[0] -= iso;
+                let poly = if whole {
+                    // The segment is the cell from face to face: the local coordinate runs
+                    // over [0, 1] exactly (up to the rounding of `ta` and `tb`).
+                    field.column_whole(col, cell[m], forward, iso)?
+                } else {
+                    let am = o[m] + d[m] * ta - cell[m] as f64;
+                    let mut poly = field.column_poly(col, cell[m], am, d[m] * seg);
+                    poly[0] -= iso;
+                    poly
+                };
                 let tol_s = if seg > 0.0 { tol / seg } else { 1.0 };
                 first_crossing(&poly, tol_s).map(|s| ta + s * seg)
             })
@@ -185,7 +193,7 @@ pub fn cast(scene: &Scene, ray: &Ray) -> Option<Hit> {
             // Samples on the lattice tn + k·step; only those in candidate cells are evaluated,
             // which gives the same result as evaluating all of them (the others are < iso).
             let mut last_k: i64 = -1;
-            let visit = |_: [usize; 3], ta: f64, tb: f64| {
+            let mut visit = |_: [usize; 3], ta: f64, tb: f64| {
                 let k0 = (((ta - tn) / step_mm).ceil() as i64).max(last_k + 1);
                 let mut k = k0;
                 loop {
@@ -214,7 +222,7 @@ pub fn cast(scene: &Scene, ray: &Ray) -> Option<Hit> {
                 None
             };
             match along {
-                Some(m) => walk_column(scene, o, d, m, tn, tf, visit),
+                Some(m) => walk_column(scene, o, d, m, tn, tf, |c, ta, tb, _| visit(c, ta, tb)),
                 None => walk(scene, o, d, tn, tf, visit),
             }
         }
@@ -298,10 +306,12 @@ where
     walk_level(scene, &ray, top, [0; 3], hi, tn, tf, &mut visit)
 }
 
-/// [`walk`] for a ray moving along axis `m` only: the cells of one column in order, each
-/// level of bricks tested at the current cell from the coarsest down, so an empty brick is
-/// crossed in one step. Cell and brick boundaries are the same numbers as in [`walk`]
-/// (`(edge − o)/d` with integer edges), so the visited segments are too.
+/// [`walk`] for a ray moving along axis `m` only: the cells of one column in order. A
+/// candidate cell is one flag lookup (the column's flags are a strided run of the cell
+/// level); at an empty cell the brick levels are tested from the coarsest down, so an empty
+/// brick is crossed in one step. Cell and brick boundaries are the same numbers as in
+/// [`walk`] (`(edge − o)/d` with integer edges), so the visited segments are too. `visit`
+/// also learns whether the segment is the whole cell (entered and left at its faces).
 #[inline]
 fn walk_column<F>(
     scene: &Scene,
@@ -313,50 +323,86 @@ fn walk_column<F>(
     mut visit: F,
 ) -> Option<f64>
 where
-    F: FnMut([usize; 3], f64, f64) -> Option<f64>,
+    F: FnMut([usize; 3], f64, f64, bool) -> Option<f64>,
 {
     let ncell = scene.field.ncell();
     let p = o + d * tn;
-    let mut c = [0i64; 3];
+    let mut c = [0usize; 3];
     for a in 0..3 {
-        c[a] = (p[a].floor() as i64).clamp(0, ncell[a] as i64 - 1);
+        c[a] = (p[a].floor().max(0.0) as usize).min(ncell[a] - 1);
     }
     let forward = d[m] > 0.0;
     let inv = 1.0 / d[m];
     let levels = &scene.skip.levels;
+    let cells = &levels[0];
+    let stride = [1, cells.n[0], cells.n[0] * cells.n[1]][m];
+    let mut fixed = c;
+    fixed[m] = 0;
+    let column = cells.index(fixed);
     let mut t = tn;
+    // Whether `t` is the face the walk entered the current cell through.
+    let mut at_face = false;
     loop {
-        let cu = [c[0] as usize, c[1] as usize, c[2] as usize];
-        // The coarsest level whose node here is empty, if any.
-        let mut empty = None;
-        for level in (0..LEVEL_SIZE.len()).rev() {
-            let size = LEVEL_SIZE[level];
-            if !levels[level].get(cu.map(|v| v / size)) {
-                empty = Some(size as i64);
+        if cells.flag(column + c[m] * stride) {
+            let (t_next, whole) = {
+                let edge = if forward { c[m] + 1 } else { c[m] };
+                let tx = (edge as f64 - o[m]) * inv;
+                if tx < tf {
+                    (tx.max(t), at_face && tx > t)
+                } else {
+                    (tf.max(t), false)
+                }
+            };
+            if let Some(hit) = visit(c, t, t_next, whole) {
+                return Some(hit);
+            }
+            if t_next >= tf {
+                return None;
+            }
+            if forward {
+                c[m] += 1;
+                if c[m] >= ncell[m] {
+                    return None;
+                }
+            } else {
+                if c[m] == 0 {
+                    return None;
+                }
+                c[m] -= 1;
+            }
+            t = t_next;
+            at_face = true;
+            continue;
+        }
+        // The coarsest empty node here (the cell itself is empty).
+        let mut shift = 0;
+        for level in (1..LEVEL_SIZE.len()).rev() {
+            let s = LEVEL_SHIFT[level];
+            if !levels[level].get(c.map(|v| v >> s)) {
+                shift = s;
                 break;
             }
         }
-        let size = empty.unwrap_or(1);
-        let node = c[m].div_euclid(size);
-        let edge = if forward { node + 1 } else { node } * size;
+        let node = c[m] >> shift;
+        let edge = if forward { node + 1 } else { node } << shift;
         let tx = (edge as f64 - o[m]) * inv;
-        let mut t_next = if tx < tf { tx } else { tf };
-        if t_next < t {
-            t_next = t;
-        }
-        if empty.is_none() {
-            if let Some(hit) = visit(cu, t, t_next) {
-                return Some(hit);
-            }
-        }
+        let t_next = if tx < tf { tx } else { tf }.max(t);
         if t_next >= tf {
             return None;
         }
-        c[m] = if forward { edge } else { edge - 1 };
-        if c[m] < 0 || c[m] >= ncell[m] as i64 {
-            return None;
+        if forward {
+            if edge >= ncell[m] {
+                return None;
+            }
+            c[m] = edge;
+        } else {
+            if edge == 0 {
+                return None;
+            }
+            c[m] = edge - 1;
         }
         t = t_next;
+        at_face = true;
     }
 }
 

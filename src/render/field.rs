@@ -13,6 +13,10 @@ use crate::volume::Volume;
 
 pub struct Field {
     pub kernel: Kernel,
+    /// The weights along a whole cell crossed forward (`t = s`) and backward (`t = 1 − s`),
+    /// as [`Kernel::weights_along`] gives them, and the same as Bernstein control values:
+    /// most cells of an axis ray are crossed whole, so these are computed once per field.
+    whole: [WholeCell; 2],
     dims: [usize; 3],
     /// Padded dimensions: `dims + 3`.
     pdims: [usize; 3],
@@ -31,6 +35,10 @@ impl Field {
         let coef = build_coefficients(volume.data(), dims, kernel.prefilter);
         Field {
             kernel,
+            whole: [
+                WholeCell::new(&kernel, 0.0, 1.0),
+                WholeCell::new(&kernel, 1.0, -1.0),
+            ],
             dims,
             pdims,
             ncell,
@@ -295,15 +303,7 @@ impl Field {
         let (lo, hi) = k.taps;
         let mut v = [0.0f64; 4];
         for t in lo..=hi {
-            let p = cm + t;
-            let slot = col.slots[p & 3];
-            v[t] = if slot.0 == p {
-                slot.1
-            } else {
-                let val = self.column_plane(col, p);
-                col.slots[p & 3] = (p, val);
-                val
-            };
+            v[t] = self.cached_plane(col, cm + t);
         }
         let wm = k.weights_along(am, bm);
         let mut out = [0.0f64; 10];
@@ -313,6 +313,58 @@ impl Field {
             }
         }
         out
+    }
+
+    /// [`Field::column_poly`] for the whole cell `cm`, crossed forward (`t = s`) or backward
+    /// (`t = 1 − s`) along the column's axis: `None` when the Bernstein control values of
+    /// `field − iso` on the cell are all below zero (no point of the cell's segment reaches
+    /// iso), else the monomial coefficients of `field − iso`. The hull test is four products
+    /// per tap, with no conversion to the Bernstein basis.
+    #[allow(clippy::needless_range_loop)]
+    pub fn column_whole(
+        &self,
+        col: &mut Column,
+        cm: usize,
+        forward: bool,
+        iso: f64,
+    ) -> Option<[f64; 10]> {
+        let (lo, hi) = self.kernel.taps;
+        let mut v = [0.0f64; 4];
+        for t in lo..=hi {
+            v[t] = self.cached_plane(col, cm + t);
+        }
+        let w = &self.whole[usize::from(!forward)];
+        let mut bern = [-iso; 4];
+        for t in lo..=hi {
+            for q in 0..4 {
+                bern[q] += v[t] * w.bernstein[t][q];
+            }
+        }
+        if bern.iter().all(|&b| b < 0.0) {
+            return None;
+        }
+        let mut out = [0.0f64; 10];
+        for t in lo..=hi {
+            for q in 0..4 {
+                out[q] += v[t] * w.monomial[t][q];
+            }
+        }
+        out[0] -= iso;
+        Some(out)
+    }
+
+    /// The reduced plane `p` of the column, from its cache when a neighbouring cell of the
+    /// same ray computed it.
+    #[inline]
+    fn cached_plane(&self, col: &mut Column, p: usize) -> f64 {
+        let slot = col.slots[p & 3];
+        if slot.0 == p {
+            slot.1
+        } else {
+            let val = self.column_plane(col, p);
+            col.slots[p & 3] = (p, val);
+            val
+        }
     }
 
     /// [`Field::line_poly`] for a segment moving along axis `m` only: a cubic.
@@ -367,6 +419,37 @@ pub struct Column {
     base0: usize,
     stride: usize,
     slots: [(usize, f64); 4],
+}
+
+/// The weights of a whole cell crossed as `t = a + b·s` (`(a, b)` = `(0, 1)` or `(1, −1)`),
+/// in the monomial and the Bernstein basis of `s`.
+#[derive(Debug, Clone, Copy)]
+struct WholeCell {
+    monomial: [[f64; 4]; 4],
+    bernstein: [[f64; 4]; 4],
+}
+
+impl WholeCell {
+    fn new(kernel: &Kernel, a: f64, b: f64) -> WholeCell {
+        let monomial = kernel.weights_along(a, b);
+        // Cubic monomial to Bernstein on [0, 1]: b_k = Σ_{j≤k} C(k,j)/C(3,j)·a_j.
+        let conv = [
+            [1.0, 0.0, 0.0, 0.0],
+            [1.0, 1.0 / 3.0, 0.0, 0.0],
+            [1.0, 2.0 / 3.0, 1.0 / 3.0, 0.0],
+            [1.0, 1.0, 1.0, 1.0],
+        ];
+        let mut bernstein = [[0.0; 4]; 4];
+        for (bt, mt) in bernstein.iter_mut().zip(&monomial) {
+            for (k, row) in conv.iter().enumerate() {
+                bt[k] = row.iter().zip(mt).map(|(c, m)| c * m).sum();
+            }
+        }
+        WholeCell {
+            monomial,
+            bernstein,
+        }
+    }
 }
 
 /// `4/3·here − (below + above)/6`, the quasi-interpolation prefilter, over whole rows.

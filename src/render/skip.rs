@@ -17,9 +17,9 @@ use rayon::prelude::*;
 
 use super::field::Field;
 
-/// Cells per z-chunk of the parallel flag computation (a chunk reads `8 + 3` coefficient
-/// planes, so larger chunks waste less).
-const CHUNK: usize = 8;
+/// Cells per z-chunk of the parallel flag computation (a chunk reads `16 + 3` coefficient
+/// planes, so larger chunks waste less; smaller ones balance the threads better).
+const CHUNK: usize = 16;
 
 /// The upper bound of the interpolant over a cell whose support coefficients lie in
 /// `[mn, mx]`, for a kernel whose absolute weight sum is at most `abs_sum`.
@@ -50,6 +50,8 @@ pub fn lower_bound(mn: f64, mx: f64, abs_sum: f64) -> f64 {
 /// cells. Fine bricks keep the cell walk short near surfaces; coarse ones cross empty space
 /// in few steps.
 pub const LEVEL_SIZE: [usize; 4] = [1, 4, 16, 64];
+/// `LEVEL_SIZE[l] = 1 << LEVEL_SHIFT[l]`.
+pub const LEVEL_SHIFT: [u32; 4] = [0, 2, 4, 6];
 
 /// One level of the hierarchy: a node is flagged when any cell inside it is.
 pub struct Level {
@@ -60,7 +62,19 @@ pub struct Level {
 impl Level {
     #[inline]
     pub fn get(&self, i: [usize; 3]) -> bool {
-        self.flags[i[0] + self.n[0] * (i[1] + self.n[1] * i[2])] != 0
+        self.flag(self.index(i))
+    }
+
+    /// The linear index of node `i` (x fastest).
+    #[inline]
+    pub fn index(&self, i: [usize; 3]) -> usize {
+        i[0] + self.n[0] * (i[1] + self.n[1] * i[2])
+    }
+
+    /// The flag at a linear index.
+    #[inline]
+    pub fn flag(&self, index: usize) -> bool {
+        self.flags[index] != 0
     }
 
     /// The level above, `ratio` times coarser.
@@ -88,22 +102,22 @@ pub struct Skip {
 impl Skip {
     pub fn new(field: &Field, iso: f64) -> Skip {
         let ncell = field.ncell();
-        let rows: Vec<Vec<u8>> = (0..ncell[2].div_ceil(CHUNK))
-            .into_par_iter()
-            .map(|chunk| {
+        let plane = ncell[0] * ncell[1];
+        // Each chunk's flags go straight into place: no second copy of the cell level.
+        let mut flags = vec![0u8; plane * ncell[2]];
+        flags
+            .par_chunks_mut(plane * CHUNK)
+            .enumerate()
+            .for_each(|(chunk, out)| {
                 let cz0 = chunk * CHUNK;
                 let cz1 = (cz0 + CHUNK).min(ncell[2]);
-                if field.kernel.abs_sum == 1.0 {
+                out.copy_from_slice(&if field.kernel.abs_sum == 1.0 {
                     row_mask_nonnegative(field, iso, cz0, cz1)
                 } else {
                     row_bounds(field, iso, cz0, cz1)
-                }
-            })
-            .collect();
-        let cells = Level {
-            n: ncell,
-            flags: rows.concat(),
-        };
+                });
+            });
+        let cells = Level { n: ncell, flags };
         let l1 = cells.coarsen(LEVEL_SIZE[1]);
         let l2 = l1.coarsen(LEVEL_SIZE[2] / LEVEL_SIZE[1]);
         let l3 = l2.coarsen(LEVEL_SIZE[3] / LEVEL_SIZE[2]);

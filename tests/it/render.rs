@@ -926,3 +926,120 @@ fn stress_against_dense_reference() {
         println!("case {case} {ip} tol {tol}: dense {dense} hits {hits}");
     }
 }
+
+// ---------------------------------------------------------------------------------------
+// Oblique views: the 3-D walk and the degree-9 polynomial, held to the axis views' bounds.
+// ---------------------------------------------------------------------------------------
+
+/// Views a few degrees off an axis, and far from every axis, meet the axis views' bounds of
+/// [`sphere_matches_analytic_truth`] on the smooth sphere. On the partial-volume sphere the
+/// error against the truth is the aliasing of the one-voxel ramp, which depends on how the
+/// normal lies to the grid rather than on the search (measured 0.116 mm looking along
+/// (1, 1, 1), where the visible cap's normals run along the voxel diagonal): there every
+/// first hit must be the one a dense reference of the same interpolant finds.
+#[test]
+fn oblique_sphere_views_match_the_axis_bounds() {
+    use isomill::render::camera::Camera;
+    let spacing = [0.8, 1.0, 0.9];
+    let c = DVec3::new(16.3, 17.1, 15.6);
+    let r = 11.0;
+    let soft = smooth([41, 35, 36], spacing, |p| (p - c).length() - r);
+    let hard = sampled([41, 35, 36], spacing, [0.0; 3], 4, |p| {
+        (p - c).length() <= r
+    });
+    let scene = Scene::new(&hard, Interpolant::BSpline, 0.0, Search::Exact, 0.001);
+    for view in [
+        DVec3::new(0.035, -1.0, 0.0),
+        DVec3::new(1.0, 1.0, 1.0),
+        DVec3::new(-0.7, 0.2, 0.5),
+        DVec3::new(0.1, 0.6, -1.0),
+    ] {
+        let (depth, normal, n) = sphere_errors(&soft, c, r, view, Interpolant::BSpline);
+        assert!(n > 150, "{view}: only {n} pixels checked");
+        assert!(depth < 0.03, "{view}: smooth depth error {depth} mm");
+        assert!(normal < 3.0, "{view}: smooth normal error {normal} deg");
+        let cam = Camera::new(&hard, &settings(0.0, view)).unwrap();
+        let rays: Vec<Ray> = (0..cam.height)
+            .step_by(3)
+            .flat_map(|row| (0..cam.width).step_by(3).map(move |col| (col, row)))
+            .map(|(col, row)| Ray {
+                origin: cam.pixel_centre(col, row),
+                dir: cam.view,
+            })
+            .collect();
+        let what = format!("partial-volume sphere from {view}");
+        let (dense, hits) = check_against_dense(&scene, &rays, 0.004, &what);
+        assert!(dense > 50 && hits >= dense, "{what}: {dense} {hits}");
+    }
+}
+
+/// An explicit up vector turns the image but not the surface: every hit of an oblique plane,
+/// whatever the up, lies on the plane within the axis views' smooth-edge bound.
+#[test]
+fn oblique_plane_with_explicit_up() {
+    let n = DVec3::new(-0.5, 0.2, 0.84).normalize();
+    let d0 = n.dot(DVec3::new(12.0, 12.0, 10.0));
+    let vol = smooth([25, 25, 21], [1.0; 3], |p| n.dot(p) - d0);
+    let view = DVec3::new(0.4, -0.25, -1.0);
+    for up in [
+        DVec3::X,
+        DVec3::new(0.3, 1.0, 0.0),
+        DVec3::new(-1.0, -1.0, 0.2),
+    ] {
+        let mut s = settings(0.0, view);
+        s.up = Some(up);
+        let (map, _) = render(&vol, &s, None).unwrap();
+        assert!(map.right.cross(map.down).dot(view.normalize()) > 1.0 - 1e-12);
+        let mut checked = 0;
+        for row in 0..map.height {
+            for col in 0..map.width {
+                let Some(hit) = map.world_hit(col, row) else {
+                    continue;
+                };
+                if (0..3).all(|a| hit[a] > 3.0 && hit[a] < [24.0, 24.0, 20.0][a] - 3.0) {
+                    let err = (n.dot(hit) - d0).abs();
+                    assert!(err < 0.03, "up {up}: plane error {err} mm");
+                    checked += 1;
+                }
+            }
+        }
+        assert!(checked > 100, "up {up}: {checked}");
+    }
+}
+
+/// Oblique views with an explicit up are bit-identical on 1, 2 and 3 threads, for both
+/// searches, on noisy data.
+#[test]
+fn oblique_views_identical_for_any_thread_count() {
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(606);
+    let data: Vec<f32> = (0..28 * 24 * 20)
+        .map(|_| rng.random_range(-1000.0..1000.0))
+        .collect();
+    let vol = Volume::new([28, 24, 20], [1.1, 0.9, 1.4], [0.0; 3], data).unwrap();
+    for (view, up) in [
+        (DVec3::new(1.0, 1.0, -1.0), DVec3::Z),
+        (DVec3::new(0.02, -1.0, 0.01), DVec3::new(0.0, 0.3, 1.0)),
+    ] {
+        for search in [Search::Exact, Search::Fixed { step_mm: 0.2 }] {
+            let mut s = settings(150.0, view);
+            s.up = Some(up);
+            s.search = search;
+            s.pixel_mm = Some(0.41);
+            let maps: Vec<_> = [1, 2, 3]
+                .into_iter()
+                .map(|t| {
+                    s.threads = Some(t);
+                    render(&vol, &s, None).unwrap()
+                })
+                .collect();
+            assert!(maps[0].1.hits > 0, "{view} {search}");
+            for (t, m) in maps.iter().enumerate().skip(1) {
+                assert!(
+                    m.0 == maps[0].0,
+                    "{view} {search}: {} threads differ",
+                    t + 1
+                );
+            }
+        }
+    }
+}
