@@ -308,8 +308,8 @@ where
 
 /// [`walk`] for a ray moving along axis `m` only: the cells of one column in order. A
 /// candidate cell is one flag lookup (the column's flags are a strided run of the cell
-/// level); at an empty cell the brick levels are tested from the coarsest down, so an empty
-/// brick is crossed in one step. Cell and brick boundaries are the same numbers as in
+/// level); at an empty cell the walk jumps to the far face of the coarsest empty brick
+/// around it, so an empty brick is crossed in one step. Cell and brick boundaries are the same numbers as in
 /// [`walk`] (`(edge − o)/d` with integer edges), so the visited segments are too. `visit`
 /// also learns whether the segment is the whole cell (entered and left at its faces).
 #[inline]
@@ -374,14 +374,16 @@ where
             at_face = true;
             continue;
         }
-        // The coarsest empty node here (the cell itself is empty).
+        // The coarsest empty node here (the cell itself is empty). A node inside an empty one
+        // is empty, so the levels are tested from the finest up: near a surface, where most
+        // empty cells are, the first test ends the search.
         let mut shift = 0;
-        for level in (1..LEVEL_SIZE.len()).rev() {
+        for level in 1..LEVEL_SIZE.len() {
             let s = LEVEL_SHIFT[level];
-            if !levels[level].get(c.map(|v| v >> s)) {
-                shift = s;
+            if levels[level].get(c.map(|v| v >> s)) {
                 break;
             }
+            shift = s;
         }
         let node = c[m] >> shift;
         let edge = if forward { node + 1 } else { node } << shift;
