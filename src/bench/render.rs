@@ -255,7 +255,7 @@ pub fn misses(plan: &Plan, log: &mut dyn Write) -> Result<Vec<MissRun>, BenchErr
 }
 
 /// Median of a non-empty list.
-fn median(mut v: Vec<f64>) -> f64 {
+pub(super) fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     let n = v.len();
     if n % 2 == 1 {

@@ -18,6 +18,7 @@ use super::chart::{self, Marker, Point, ScatterChart, Series};
 use super::cpu::process_cpu_seconds;
 use super::csv::{num, Table};
 use super::plan::{BLUR_MM, FINE_TOL_MM, NOISE_HU};
+use super::render::median;
 use super::BenchError;
 
 /// A head-CT-like case: the skull phantom at a clinical spacing, blurred and noisy.
@@ -85,16 +86,6 @@ impl ViewRun {
         self.cpu_seconds
             .filter(|&c| c > 0.0)
             .map(|c| self.rays as f64 / c)
-    }
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
     }
 }
 

@@ -935,18 +935,17 @@ fn stress_against_dense_reference() {
 /// [`sphere_matches_analytic_truth`] on the smooth sphere. On the partial-volume sphere the
 /// error against the truth is the aliasing of the one-voxel ramp, which depends on how the
 /// normal lies to the grid rather than on the search (measured 0.116 mm looking along
-/// (1, 1, 1), where the visible cap's normals run along the voxel diagonal): there every
+/// (1, 1, 1) on the sphere of [`sphere_matches_analytic_truth`], where the visible cap's
+/// normals run along the voxel diagonal): there every
 /// first hit must be the one a dense reference of the same interpolant finds.
 #[test]
 fn oblique_sphere_views_match_the_axis_bounds() {
     use isomill::render::camera::Camera;
-    let spacing = [0.8, 1.0, 0.9];
-    let c = DVec3::new(16.3, 17.1, 15.6);
-    let r = 11.0;
-    let soft = smooth([41, 35, 36], spacing, |p| (p - c).length() - r);
-    let hard = sampled([41, 35, 36], spacing, [0.0; 3], 4, |p| {
-        (p - c).length() <= r
-    });
+    // The axis test's grid, the sphere moved by fractions of a voxel.
+    let (c, r) = (DVec3::new(15.9, 16.65, 15.95), 10.8);
+    let (dims, spacing) = ([41, 35, 36], [0.8, 1.0, 0.9]);
+    let soft = smooth(dims, spacing, |p| (p - c).length() - r);
+    let hard = sampled(dims, spacing, [0.0; 3], 4, |p| (p - c).length() <= r);
     let scene = Scene::new(&hard, Interpolant::BSpline, 0.0, Search::Exact, 0.001);
     for view in [
         DVec3::new(0.035, -1.0, 0.0),
