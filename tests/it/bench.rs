@@ -27,6 +27,10 @@ fn quick_render_bench_writes_every_file() {
     );
     let (_, rows) = data_rows(&dir.path().join("speed.csv"));
     assert_eq!(rows, plan.speed.interpolants.len());
+    let (header, rows) = data_rows(&dir.path().join("views.csv"));
+    assert!(header.starts_with("angle_deg,view,width,height,rays"));
+    assert_eq!(rows, plan.views.angles_deg.len());
+    assert!(dir.path().join("views.png").exists());
 
     let png = std::fs::read(dir.path().join("render.png")).unwrap();
     let info = png::Decoder::new(std::io::Cursor::new(png))
@@ -48,7 +52,7 @@ fn quick_render_bench_writes_every_file() {
         assert!(r.errors.rms_mm.is_finite() && r.errors.rms_mm <= r.errors.max_mm);
     }
     // Every target gets a verdict line.
-    for t in ["exact search", "M rays/s", "B-spline RMS"] {
+    for t in ["exact search", "M rays/s", "B-spline RMS", "oblique views"] {
         assert!(
             summary.lines().any(|l| l.contains(t)
                 && (l.starts_with("PASS") || l.starts_with("FAIL") || l.starts_with("SKIP"))),
