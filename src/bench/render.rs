@@ -1,10 +1,10 @@
 //! `isomill bench render`: renders phantoms with known surfaces under every setting of the
 //! plan and measures accuracy (against the analytic surface), robustness (fixed steps against
 //! the exact search) and throughput, and times the searches alone ([`super::stepping`]).
-//! Writes `render.csv`, `render.png`, `misses.csv`, `speed.csv`, `summary.txt` and
-//! `render.json` into the output directory, each as soon as its stage ends. The summary and
-//! the JSON say the whole run's wall and CPU time, thread count and load average
-//! ([`super::cpu::Clock`]).
+//! Writes `render.csv`, `render.png`, `misses.csv`, `speed.csv`, `views.csv`, `views.png`,
+//! `summary.txt` and `render.json` into the output directory, each as soon as its stage ends.
+//! The summary and the JSON say the whole run's wall and CPU time, thread count and load
+//! average ([`super::cpu::Clock`]).
 
 use std::io::Write;
 use std::path::Path;
@@ -106,6 +106,8 @@ pub struct BenchReport {
     pub speed: Vec<SpeedRun>,
     /// The searches timed alone, per accuracy phantom.
     pub searches: Vec<SearchTiming>,
+    /// Throughput against view angle.
+    pub views: Vec<super::views::ViewRun>,
 }
 
 /// One render, with its wall time around the call and the process CPU time it took.
@@ -262,7 +264,7 @@ pub fn misses(plan: &Plan, log: &mut dyn Write) -> Result<Vec<MissRun>, BenchErr
 }
 
 /// Median of a non-empty list.
-fn median(mut v: Vec<f64>) -> f64 {
+pub(super) fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     let n = v.len();
     if n % 2 == 1 {
@@ -371,12 +373,14 @@ pub fn run(
     tables::misses_table(&misses)?.write(&out.join("misses.csv"))?;
     let speed = speed(plan, log)?;
     tables::speed_table(&speed)?.write(&out.join("speed.csv"))?;
+    let views = super::views::run(&plan.views, out, log)?;
     let report = BenchReport {
         plan: plan.name,
         renders,
         misses,
         speed,
         searches,
+        views,
     };
     let clock = clock.stop();
     let summary = format!(
