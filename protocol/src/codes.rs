@@ -5,7 +5,9 @@
 use std::fmt;
 
 /// An `error:N` code as GRBL 1.1h reports it (codes 18 and 19 are unused by GRBL).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
+)]
 #[repr(u8)]
 pub enum GrblError {
     ExpectedCommandLetter = 1,
@@ -227,7 +229,9 @@ impl fmt::Display for GrblError {
 impl std::error::Error for GrblError {}
 
 /// An `ALARM:N` code as GRBL 1.1h reports it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
+)]
 #[repr(u8)]
 pub enum AlarmCode {
     HardLimit = 1,

@@ -11,7 +11,8 @@
 //!   [`numfmt`]: GRBL's number printing.
 //! - [`realtime`]: the single-byte realtime commands.
 //! - [`program`] + [`streamer`]: a program stripped for sending, and a sans-IO
-//!   character-counting sender.
+//!   character-counting sender; [`session`]: one connection to a mill around it (handshake,
+//!   status polling and liveness, setup reads, hold, resume and abort).
 //! - [`codes`]: the error and alarm tables; [`options`]: the `$I` build options and the
 //!   lines each decides.
 //! - [`motion`]: GRBL's planner arithmetic (junction speeds, replanning, look-ahead run
@@ -38,6 +39,7 @@ pub mod options;
 pub mod preparse;
 pub mod program;
 pub mod realtime;
+pub mod session;
 pub mod status;
 pub mod streamer;
 pub mod system;
@@ -55,6 +57,10 @@ pub use options::{BuildOption, BuildOptions, Gate, Refusal, OPTIONS};
 pub use preparse::{preparse, LineAssembler, Preparsed, MAX_LINE_CHARS};
 pub use program::{LoadError, PreparedLine, Program, SendKind};
 pub use realtime::{classify_rx_byte, Realtime, RxByte};
+pub use session::{
+    Command, Failure, MillAlarm, MillError, MillSetup, Problem, Session, SessionConfig, SetupDone,
+    SetupOp, StreamEvent,
+};
 pub use status::{Accessories, MachineState, Pins, Position, StatusReport};
 pub use streamer::{AbortReport, Event, HaltReason, Phase, StreamMode, Streamer, StreamerConfig};
 pub use system::{parse_system_line, system_gate, RestoreKind, SystemCommand, SystemGate};

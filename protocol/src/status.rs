@@ -59,6 +59,23 @@ impl fmt::Display for MachineState {
     }
 }
 
+/// The state as GRBL prints it (`"Hold:0"`), so that a client reads the same text the mill
+/// sent.
+impl serde::Serialize for MachineState {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_str(self)
+    }
+}
+
+impl<'de> serde::Deserialize<'de> for MachineState {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let text = <std::borrow::Cow<'de, str> as serde::Deserialize>::deserialize(d)?;
+        MachineState::parse(&text).ok_or_else(|| {
+            serde::de::Error::custom(format!("{text:?} is not a GRBL machine state"))
+        })
+    }
+}
+
 /// The position field: machine (`MPos`) or work (`WPos`) coordinates.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Position {
@@ -129,6 +146,14 @@ pub struct StatusReport {
 }
 
 impl StatusReport {
+    /// The machine position: `MPos`, or `WPos` plus a `WCO:` in the same report.
+    pub fn machine_position(&self) -> Option<[f64; 3]> {
+        match self.position {
+            Position::Machine(p) => Some(p),
+            Position::Work(p) => self.wco.map(|o| [p[0] + o[0], p[1] + o[1], p[2] + o[2]]),
+        }
+    }
+
     /// A report with just a state and a machine position.
     pub fn new(state: MachineState, mpos: [f64; 3]) -> StatusReport {
         StatusReport {

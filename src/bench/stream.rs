@@ -371,7 +371,9 @@ fn via_daemon(port: &Path, text: &str, plan: &StreamPlan) -> Result<f64, String>
         ));
         let mut st = link.status();
         let ready = async {
-            while !(st.borrow().connected && st.borrow().state == "Idle") {
+            while !(st.borrow().connected
+                && st.borrow().state == Some(isomill_protocol::MachineState::Idle))
+            {
                 if st.changed().await.is_err() {
                     return false;
                 }

@@ -234,7 +234,7 @@ fn print_human(req: &Request, reply: &Value) -> anyhow::Result<()> {
                 None => outln!("queue: running, {} queued", st.queued),
             }
             let m = &st.mill;
-            out!("mill:  {}", printable(&m.state));
+            out!("mill:  {}", m.state_text());
             if let Some([x, y, z]) = m.mpos {
                 out!("  MPos {x:.3},{y:.3},{z:.3}");
             }
@@ -387,11 +387,13 @@ fn watch(conn: &Conn) -> anyhow::Result<()> {
         let was_first = std::mem::replace(&mut first, false);
         let Some(job) = follow.update(&ev) else {
             match &ev {
-                Event::Mill { mill } if tty => bar.set_message(format!("mill {}", mill.state)),
+                Event::Mill { mill } if tty => {
+                    bar.set_message(format!("mill {}", mill.state_text()))
+                }
                 Event::Mill { mill } if was_first && !conn.json => {
                     outln!(
                         "no job running (mill {}); waiting for the next one",
-                        mill.state
+                        mill.state_text()
                     )
                 }
                 Event::Lagged { missed } if !conn.json => {

@@ -8,13 +8,21 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 use tokio::sync::{mpsc, oneshot, watch};
 
+use isomill_protocol::MachineState;
+
 use super::position::PositionTrust;
+
+pub use isomill_protocol::session::{
+    Command as MillCommand, Failure, MillSetup, SetupDone, SetupOp, StreamEvent,
+};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MillStatus {
     pub connected: bool,
-    /// GRBL's machine state (`Idle`, `Run`, `Hold:0`, `Alarm`, …) or `Disconnected`.
-    pub state: String,
+    /// GRBL's machine state of the last status report; `None` (`"Disconnected"` in JSON)
+    /// until a connection has reported one.
+    #[serde(with = "state_json")]
+    pub state: Option<MachineState>,
     pub mpos: Option<[f64; 3]>,
     /// Feed override in percent.
     pub feed_override: Option<u32>,
@@ -26,7 +34,7 @@ impl MillStatus {
     pub fn disconnected(problem: Option<String>) -> MillStatus {
         MillStatus {
             connected: false,
-            state: "Disconnected".into(),
+            state: None,
             mpos: None,
             feed_override: None,
             last_problem: problem,
@@ -35,93 +43,40 @@ impl MillStatus {
 
     /// Whether the mill may be moving (so a shutdown must hold it first).
     pub fn may_move(&self) -> bool {
-        self.connected && !matches!(self.state.as_str(), "Idle" | "Alarm")
+        self.connected && !matches!(self.state, Some(MachineState::Idle | MachineState::Alarm))
+    }
+
+    /// The state for the operator, as the API spells it.
+    pub fn state_text(&self) -> String {
+        self.state
+            .map_or_else(|| state_json::DISCONNECTED.to_string(), |s| s.to_string())
     }
 }
 
-/// What the mill reports about itself before a job (`$I`, `$$`, `$#`, `$G`, `?`): where its
-/// work coordinates are, what its build accepts, whether it guards its own travel. Positions
-/// in machine millimetres.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct MillSetup {
-    /// G54…G59 (`$#`).
-    pub wcs: [[f64; 3]; 6],
-    pub g28: [f64; 3],
-    pub g30: [f64; 3],
-    /// The G92 offset in force.
-    pub g92: [f64; 3],
-    /// Tool length offset along Z.
-    pub tlo: f64,
-    /// The parser state words of `$G`, e.g. `G0 G54 G17 G21 G90 G94 M5 M9 T0 F0 S0`.
-    pub gc: Vec<String>,
-    /// The option codes of `[OPT:…]`, e.g. `V`.
-    pub options: String,
-    /// `$20`, `$130…$132`, `$100…$102` and `$12` as the mill reported them.
-    pub soft_limits: Option<bool>,
-    pub travel: [Option<f64>; 3],
-    pub steps_per_mm: [Option<f64>; 3],
-    pub arc_tolerance: Option<f64>,
-    /// Machine position and work offset (`WCO:`) from a status report read with the rest.
-    pub mpos: [f64; 3],
-    pub wco: [f64; 3],
-}
+/// A machine state in JSON is GRBL's text (`"Hold:0"`), and no state is `"Disconnected"`,
+/// so clients read what they always read.
+mod state_json {
+    use isomill_protocol::MachineState;
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
-impl MillSetup {
-    /// A mill at GRBL's power-on defaults at machine zero: no offsets, soft limits on.
-    pub fn zero() -> MillSetup {
-        MillSetup {
-            wcs: [[0.0; 3]; 6],
-            g28: [0.0; 3],
-            g30: [0.0; 3],
-            g92: [0.0; 3],
-            tlo: 0.0,
-            gc: "G0 G54 G17 G21 G90 G94 M5 M9 T0 F0 S0"
-                .split(' ')
-                .map(str::to_string)
-                .collect(),
-            options: "V".into(),
-            soft_limits: Some(true),
-            travel: [None; 3],
-            steps_per_mm: [None; 3],
-            arc_tolerance: None,
-            mpos: [0.0; 3],
-            wco: [0.0; 3],
+    pub const DISCONNECTED: &str = "Disconnected";
+
+    pub fn serialize<S: Serializer>(s: &Option<MachineState>, ser: S) -> Result<S::Ok, S::Error> {
+        match s {
+            Some(m) => m.serialize(ser),
+            None => ser.serialize_str(DISCONNECTED),
         }
     }
-}
 
-/// Operator commands that go straight to the mill.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum MillCommand {
-    /// Feed hold (`!`).
-    Hold,
-    /// Cycle start (`~`).
-    Resume,
-    /// Stop the running job: hold, wait for the mill to stop, then soft reset.
-    Abort,
-    /// Clear an alarm (`$X`), only when no job is streaming.
-    Unlock,
-    /// Change the feed override by this many percent points.
-    FeedOverride(i32),
-}
-
-/// Machine setup between jobs: refused while a job streams or is held.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum SetupOp {
-    /// The homing cycle, `$H` (GRBL refuses it with error:5 unless `$22` enables homing).
-    Home,
-    /// G54 work zero at the present position on the axes set, `G10 L20 P1`.
-    Zero { x: bool, y: bool, z: bool },
-}
-
-/// What a setup operation did: the G54 offset read with `$#` before and after it, and the
-/// machine position after it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct SetupDone {
-    pub g54_before: Option<[f64; 3]>,
-    pub g54_after: Option<[f64; 3]>,
-    pub mpos: Option<[f64; 3]>,
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<MachineState>, D::Error> {
+        let text = String::deserialize(d)?;
+        if text == DISCONNECTED {
+            return Ok(None);
+        }
+        MachineState::parse(&text)
+            .map(Some)
+            .ok_or_else(|| serde::de::Error::custom(format!("{text:?} is not a machine state")))
+    }
 }
 
 /// A program ready to stream: `(line number in job.nc, text)`, blank and comment-only lines
@@ -138,20 +93,6 @@ pub struct Program {
     /// What the stream's status reports must agree with ([`super::watch`]); `None` streams
     /// unwatched (the program was not checked against a mill's setup).
     pub watch: Option<std::sync::Arc<super::watch::Geometry>>,
-}
-
-/// What a stream reports back to the runner.
-#[derive(Debug, Clone, PartialEq)]
-pub enum StreamEvent {
-    /// `acked`: last file line answered `ok`; `executed`: last file line known done.
-    Progress { acked: u64, executed: u64 },
-    /// Every line acknowledged and the mill back to Idle with an empty buffer.
-    Done,
-    /// The job must stop; `line` is the file line concerned, when known.
-    Failed { line: Option<u64>, reason: String },
-    /// The link to the mill was lost mid-job (port closed, silent mill): the job is
-    /// interrupted, to be resumed by the operator once the mill is back.
-    LinkLost { line: Option<u64>, reason: String },
 }
 
 #[derive(Debug, Error, Clone, PartialEq)]

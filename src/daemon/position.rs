@@ -178,7 +178,7 @@ mod tests {
     fn mill(mpos: [f64; 3]) -> MillStatus {
         MillStatus {
             connected: true,
-            state: "Idle".into(),
+            state: Some(isomill_protocol::MachineState::Idle),
             mpos: Some(mpos),
             feed_override: Some(100),
             last_problem: None,

@@ -23,6 +23,8 @@ use tokio::sync::{mpsc, watch};
 
 use super::job::{JobSource, RenderSpec, Stage};
 use super::journal::JobRecord;
+use isomill_protocol::MachineState;
+
 use super::link::{MillCommand, MillSetup, MillStatus, StreamEvent};
 use super::position::{self, PositionRecord};
 use super::program::{check_options, code_lines};
@@ -415,7 +417,7 @@ async fn settled_position(d: &Daemon, mut mpos: Option<[f64; 3]>) -> Option<[f64
         if st.mpos.is_some() {
             mpos = st.mpos;
         }
-        let at_rest = st.state == "Idle" || st.state.starts_with("Alarm");
+        let at_rest = matches!(st.state, Some(MachineState::Idle | MachineState::Alarm));
         if at_rest && st.mpos.is_some() && previous == st.mpos {
             return mpos;
         }
@@ -473,7 +475,7 @@ async fn stream_events(
             let key = (
                 acked,
                 executed,
-                st.state.clone(),
+                st.state,
                 st.mpos.map(|p| p.map(f64::to_bits)),
             );
             if last.as_ref() != Some(&key) || d.operator_hold() {
@@ -487,7 +489,7 @@ async fn stream_events(
                         "watchdog: no progress for {} ms (mill {}, line {} acknowledged, {} \
                          executed); feed hold sent",
                         watchdog.as_millis(),
-                        st.state,
+                        st.state_text(),
                         acked,
                         executed
                     ),
@@ -519,7 +521,7 @@ async fn stream_events(
                 };
                 return Err(Stop {
                     stage,
-                    reason,
+                    reason: reason.to_string(),
                     line,
                 });
             }
@@ -530,7 +532,7 @@ async fn stream_events(
 /// Whether the link can take a program: connected and its first status report in (until
 /// then the state is still `Disconnected`).
 fn link_up(st: &MillStatus) -> bool {
-    st.connected && st.state != "Disconnected"
+    st.connected && st.state.is_some()
 }
 
 /// How often a wait for the link looks for an operator's abort.
@@ -557,7 +559,7 @@ async fn wait_for_link(d: &Daemon) -> Result<(), Stop> {
                 line: None,
             });
         }
-        let why = st.last_problem.unwrap_or_else(|| st.state.clone());
+        let why = st.last_problem.clone().unwrap_or_else(|| st.state_text());
         let now = tokio::time::Instant::now();
         if now >= deadline {
             return Err(Stop::failed(format!(

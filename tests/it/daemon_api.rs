@@ -42,7 +42,7 @@ impl FakeMill {
     fn new(script: Script) -> (Arc<FakeMill>, Arc<Mutex<Vec<MillCommand>>>) {
         let (status, _) = watch::channel(MillStatus {
             connected: true,
-            state: "Idle".into(),
+            state: Some(isomill_protocol::MachineState::Idle),
             mpos: Some([0.0; 3]),
             feed_override: Some(100),
             last_problem: None,
@@ -77,7 +77,7 @@ impl MillLink for FakeMill {
             if let Some(ev) = self.current.lock().unwrap().take() {
                 let _ = ev.try_send(StreamEvent::Failed {
                     line: None,
-                    reason: "aborted by the operator".into(),
+                    reason: isomill::daemon::link::Failure::Aborted,
                 });
             }
         }
@@ -102,7 +102,9 @@ impl MillLink for FakeMill {
                         let _ = events
                             .send(StreamEvent::Failed {
                                 line: Some(l),
-                                reason: "error:22 (undefined feed rate)".into(),
+                                reason: isomill::daemon::link::Failure::Rejected(
+                                    isomill_protocol::MillError::from_code(22),
+                                ),
                             })
                             .await;
                         return;
@@ -340,7 +342,8 @@ fn mill_error_fails_the_job_and_stops_the_queue() {
 fn stopping_the_daemon_interrupts_the_running_job() {
     let dir = tempfile::tempdir().unwrap();
     let (mill, commands) = FakeMill::new(Script::Stall);
-    mill.status.send_modify(|s| s.state = "Run".into());
+    mill.status
+        .send_modify(|s| s.state = Some(isomill_protocol::MachineState::Run));
     let r = start(dir.path(), mill, false);
     let mut sub = subscribe(&r);
     let mut c = r.client();

@@ -221,7 +221,7 @@ impl MillLink for GatedMill {
             if let Some(ev) = self.current.lock().unwrap().take() {
                 let _ = ev.try_send(StreamEvent::Failed {
                     line: None,
-                    reason: "aborted by the operator".into(),
+                    reason: isomill::daemon::link::Failure::Aborted,
                 });
             }
         }
@@ -268,7 +268,7 @@ fn gated_daemon(root: &Path) -> (ServedDaemon, Arc<Semaphore>) {
     let gate = Arc::new(Semaphore::new(0));
     let (status, _) = watch::channel(MillStatus {
         connected: true,
-        state: "Idle".into(),
+        state: Some(isomill_protocol::MachineState::Idle),
         mpos: Some([0.0; 3]),
         feed_override: Some(100),
         last_problem: None,

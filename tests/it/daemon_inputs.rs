@@ -65,7 +65,7 @@ impl MillLink for Recorder {
 fn recorder() -> (Arc<Recorder>, Arc<Mutex<Vec<MillCommand>>>) {
     let (status, _) = watch::channel(MillStatus {
         connected: true,
-        state: "Idle".into(),
+        state: Some(isomill_protocol::MachineState::Idle),
         mpos: Some([0.0; 3]),
         feed_override: Some(100),
         last_problem: None,

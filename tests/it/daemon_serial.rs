@@ -186,7 +186,9 @@ fn run_job(root: &Path, grbl: &FakeGrbl, lines: usize) -> JobRecord {
             let (d, _) = Daemon::open(s, link).await.unwrap();
             let l = Listeners::bind(&d.settings.api).await.unwrap();
             // Wait for the link to come up (banner, $I, $$, first status).
-            while !(st.borrow().connected && st.borrow().state == "Idle") {
+            while !(st.borrow().connected
+                && st.borrow().state == Some(isomill_protocol::MachineState::Idle))
+            {
                 st.changed().await.unwrap();
             }
             ready_tx.send(()).unwrap();
@@ -234,7 +236,9 @@ fn progress_of_a_resumed_program_starts_at_its_resume_point() {
     let events = rt.block_on(async move {
         let link = SerialLink::spawn(s.serial.clone(), s.machine.clone(), s.timing.clone());
         let mut st = link.status();
-        while !(st.borrow().connected && st.borrow().state == "Idle") {
+        while !(st.borrow().connected
+            && st.borrow().state == Some(isomill_protocol::MachineState::Idle))
+        {
             st.changed().await.unwrap();
         }
         let (tx, mut rx) = tokio::sync::mpsc::channel(1024);
@@ -345,7 +349,9 @@ fn dead_link_is_detected_and_reconnected() {
             async move {
                 loop {
                     let cur = st.borrow_and_update().clone();
-                    if cur.connected == want && (!want || cur.state == "Idle") {
+                    if cur.connected == want
+                        && (!want || cur.state == Some(isomill_protocol::MachineState::Idle))
+                    {
                         return cur;
                     }
                     st.changed().await.unwrap();

@@ -21,6 +21,7 @@ mod e2e;
 mod phantom;
 mod render;
 mod render_cli;
+mod session;
 mod shade;
 mod soak;
 mod toolpath;

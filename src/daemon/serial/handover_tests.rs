@@ -11,7 +11,7 @@ use tokio::io::{AsyncReadExt, AsyncWriteExt, DuplexStream};
 use tokio::sync::{mpsc, watch};
 use tokio::task::JoinHandle;
 
-use super::{Ctl, Task};
+use super::task::{Ctl, Task};
 use crate::daemon::config::{MachineSettings, SerialSettings, Timing};
 use crate::daemon::link::{MillCommand, MillStatus, Program, StreamEvent};
 use crate::daemon::position::PositionTrust;
@@ -35,6 +35,7 @@ struct Rig {
     ctl: mpsc::UnboundedSender<Ctl>,
     status: watch::Receiver<MillStatus>,
     task: JoinHandle<Option<String>>,
+    _shutdown: watch::Sender<bool>,
 }
 
 impl Rig {
@@ -44,6 +45,7 @@ impl Rig {
         let (r, w) = tokio::io::split(daemon);
         let (ctl, ctl_rx) = mpsc::unbounded_channel();
         let (st_tx, status) = watch::channel(MillStatus::disconnected(None));
+        let (shutdown, shutdown_rx) = watch::channel(false);
         let timing = Timing {
             status_poll: Duration::from_millis(50),
             banner_timeout: PATIENCE,
@@ -66,6 +68,7 @@ impl Rig {
             },
             timing,
             ctl_rx,
+            shutdown_rx,
             st_tx,
             Arc::new(AtomicBool::new(true)),
             Arc::new(Mutex::new(PositionTrust::default())),
@@ -77,6 +80,7 @@ impl Rig {
             ctl,
             status,
             task,
+            _shutdown: shutdown,
         };
         rig.expect(&[0x18]).await;
         rig.send(b"\r\nGrbl 1.1h ['$' for help]\r\n").await;
@@ -219,6 +223,7 @@ async fn an_alarm_split_as_a_stream_starts_or_ends_is_not_lost() {
         rig.send(&hard[k..]).await;
         match outcome(&mut events).await {
             StreamEvent::Failed { reason, .. } => {
+                let reason = reason.to_string();
                 assert!(reason.contains("ALARM:1"), "k = {k}: {reason}")
             }
             other => panic!("k = {k}: {other:?}"),
@@ -253,6 +258,7 @@ async fn a_refused_line_fails_the_stream_with_a_reason_that_does_not_repeat_the_
     rig.send(b"\r\nGrbl 1.1h ['$' for help]\r\n").await;
     match outcome(&mut events).await {
         StreamEvent::Failed { line, reason } => {
+            let reason = reason.to_string();
             assert_eq!(line, Some(1));
             assert!(reason.starts_with("error:22"), "{reason}");
             assert!(!reason.contains("line"), "{reason}");

@@ -1,62 +1,68 @@
-//! Reading the mill's setup before a job: `$I` (build options), `$$` (soft limits, travel,
+//! The mill's setup as read before a job: `$I` (build options), `$$` (soft limits, travel,
 //! steps), `$#` (G54–G59, G28, G30, G92, TLO), `$G` (active coordinate system and modal
-//! state) and status reports until one carries `WCO:`, which must agree with `$#`.
+//! state) and a status report carrying `WCO:`, which must agree with `$#`.
 //!
 //! GRBL's `WCO:` is the active G5x offset plus G92, plus the tool length offset on Z: the
 //! two answers are two views of the same state, so a mismatch means one of them is not what
 //! the mill will use (an offset changed in between, or a line was damaged) and no job runs.
 
-use isomill_protocol::{Message, ModalState, ParamKind, Position, Realtime};
-use tokio::time::Instant;
+use serde::{Deserialize, Serialize};
 
-use super::{write, Reader, Task, Writer};
-use crate::daemon::link::MillSetup;
-
-/// GRBL puts `WCO:` in every tenth status report when idle (`REPORT_WCO_REFRESH_IDLE_COUNT`).
-const REPORTS_FOR_WCO: usize = 12;
+use crate::message::{Message, ParamKind};
+use crate::modal::ModalState;
 
 /// How far `WCO:` may lie from the sum of the `$#` offsets: both are printed with three
 /// decimals, so two roundings.
 const WCO_AGREE_MM: f64 = 0.0011;
 
-impl Task {
-    /// Queries the mill (Idle, no program streaming) and returns what it reported.
-    pub(super) async fn read_setup(
-        &mut self,
-        r: &mut Reader,
-        w: &mut Writer,
-    ) -> Result<MillSetup, String> {
-        let mut got = self.query(r, w, b"$I\n").await?;
-        got.extend(self.query(r, w, b"$$\n").await?);
-        got.extend(self.query(r, w, b"$#\n").await?);
-        got.extend(self.query(r, w, b"$G\n").await?);
-        let mut setup = collect(&got)?;
-        for _ in 0..REPORTS_FOR_WCO {
-            write(w, &[Realtime::StatusQuery.byte()]).await?;
-            let deadline = Instant::now() + self.timing.banner_timeout;
-            let report = loop {
-                match self.next_msg(r, deadline).await? {
-                    Some(Message::Status(s)) => break s,
-                    Some(Message::Banner { .. }) => {
-                        return Err("the mill reset while its offsets were read".into())
-                    }
-                    Some(_) => {}
-                    None => return Err("no status report while reading the offsets".into()),
-                }
-            };
-            self.publish_status(&report);
-            let Some(wco) = report.wco else { continue };
-            setup.wco = wco;
-            setup.mpos = match report.position {
-                Position::Machine(p) => p,
-                Position::Work(p) => [p[0] + wco[0], p[1] + wco[1], p[2] + wco[2]],
-            };
-            agree(&setup)?;
-            return Ok(setup);
+/// What the mill reports about itself before a job (`$I`, `$$`, `$#`, `$G`, `?`): where its
+/// work coordinates are, what its build accepts, whether it guards its own travel. Positions
+/// in machine millimetres.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MillSetup {
+    /// G54…G59 (`$#`).
+    pub wcs: [[f64; 3]; 6],
+    pub g28: [f64; 3],
+    pub g30: [f64; 3],
+    /// The G92 offset in force.
+    pub g92: [f64; 3],
+    /// Tool length offset along Z.
+    pub tlo: f64,
+    /// The parser state words of `$G`, e.g. `G0 G54 G17 G21 G90 G94 M5 M9 T0 F0 S0`.
+    pub gc: Vec<String>,
+    /// The option codes of `[OPT:…]`, e.g. `V`.
+    pub options: String,
+    /// `$20`, `$130…$132`, `$100…$102` and `$12` as the mill reported them.
+    pub soft_limits: Option<bool>,
+    pub travel: [Option<f64>; 3],
+    pub steps_per_mm: [Option<f64>; 3],
+    pub arc_tolerance: Option<f64>,
+    /// Machine position and work offset (`WCO:`) from a status report read with the rest.
+    pub mpos: [f64; 3],
+    pub wco: [f64; 3],
+}
+
+impl MillSetup {
+    /// A mill at GRBL's power-on defaults at machine zero: no offsets, soft limits on.
+    pub fn zero() -> MillSetup {
+        MillSetup {
+            wcs: [[0.0; 3]; 6],
+            g28: [0.0; 3],
+            g30: [0.0; 3],
+            g92: [0.0; 3],
+            tlo: 0.0,
+            gc: "G0 G54 G17 G21 G90 G94 M5 M9 T0 F0 S0"
+                .split(' ')
+                .map(str::to_string)
+                .collect(),
+            options: "V".into(),
+            soft_limits: Some(true),
+            travel: [None; 3],
+            steps_per_mm: [None; 3],
+            arc_tolerance: None,
+            mpos: [0.0; 3],
+            wco: [0.0; 3],
         }
-        Err(format!(
-            "no WCO: in {REPORTS_FOR_WCO} status reports, so the work offset cannot be cross-checked"
-        ))
     }
 }
 
@@ -127,7 +133,7 @@ pub fn expected_wco(s: &MillSetup) -> Result<[f64; 3], String> {
     Ok(wco)
 }
 
-fn agree(s: &MillSetup) -> Result<(), String> {
+pub(super) fn agree(s: &MillSetup) -> Result<(), String> {
     let want = expected_wco(s)?;
     if (0..3).all(|a| (want[a] - s.wco[a]).abs() <= WCO_AGREE_MM) {
         return Ok(());
