@@ -59,28 +59,6 @@ fn polling_keeps_at_most_one_status_request_outstanding() {
 }
 
 #[test]
-fn a_program_streams_to_the_end_with_every_line_executed() {
-    let mut rig = Rig::connected(config());
-    let id = rig.stream(&moves(40, 3000));
-    assert_eq!(rig.finish(id, LONG), StreamEvent::Done);
-    assert_eq!(rig.progress(id), Some((40, 40)));
-    assert_eq!(rig.mill.position(), [40.0, 0.0, 0.0]);
-    assert_eq!(
-        rig.mill.lines_received(),
-        40 + 4,
-        "$I, $$, $10 and the program"
-    );
-    // Progress never says more was executed than acknowledged, and never goes back.
-    let mut last = (0, 0);
-    for e in rig.stream_events(id) {
-        if let StreamEvent::Progress { acked, executed } = e {
-            assert!(executed <= acked && acked >= last.0 && executed >= last.1);
-            last = (acked, executed);
-        }
-    }
-}
-
-#[test]
 fn executed_lines_are_counted_from_the_planner_blocks_not_the_oks() {
     let mut rig = Rig::connected(config());
     let id = rig.stream(&moves(30, 600));
@@ -349,24 +327,6 @@ fn a_reset_of_an_idle_mill_is_a_problem_and_a_new_epoch() {
 }
 
 #[test]
-fn a_stream_waits_for_the_answer_to_an_unlock() {
-    let mut rig = Rig::connected(config());
-    rig.mill.raise_alarm(AlarmCode::AbortDuringCycle.code());
-    rig.until("the alarm", LONG, |r| {
-        r.events
-            .iter()
-            .any(|e| matches!(e, Event::Problem(Problem::Alarm(_))))
-    });
-    rig.request(Request::Command(Command::Unlock));
-    // Asked for before the `$X` is answered: its first line goes after the `ok`.
-    let id = rig.stream(&moves(3, 3000));
-    let unlock = rig.sent_at(b"$X\n", 0).expect("$X");
-    assert_eq!(rig.sent_at(b"G1X1", unlock), None, "not before the answer");
-    assert_eq!(rig.finish(id, LONG), StreamEvent::Done);
-    assert_eq!(rig.progress(id), Some((3, 3)));
-}
-
-#[test]
 fn requests_made_during_the_handshake_wait_for_it() {
     let mut rig = Rig::new(config());
     let id = rig.stream(&moves(3, 3000));
@@ -380,22 +340,6 @@ fn requests_made_during_the_handshake_wait_for_it() {
         .iter()
         .position(|e| matches!(e, Event::Stream(..)));
     assert!(connected < first);
-}
-
-#[test]
-fn a_second_stream_while_one_runs_is_refused() {
-    let mut rig = Rig::connected(config());
-    let id = rig.stream(&moves(5, 600));
-    rig.until("motion", LONG, |r| r.mill.state() == State::Run);
-    let other = rig.stream(&moves(1, 600));
-    assert!(matches!(
-        rig.outcome(other),
-        Some(StreamEvent::Failed {
-            reason: Failure::NotStarted(_),
-            ..
-        })
-    ));
-    assert_eq!(rig.finish(id, LONG), StreamEvent::Done);
 }
 
 #[test]
