@@ -41,6 +41,8 @@ struct Pending {
     timeout: Duration,
 }
 
+// One exchange at a time lives in the session: its size does not matter.
+#[allow(clippy::large_enum_variant)]
 enum Task {
     Connect {
         step: Connect,
@@ -87,6 +89,7 @@ enum Answer {
 }
 
 /// What the session does next.
+#[allow(clippy::large_enum_variant)]
 enum Flow {
     Wait(Busy),
     Idle,
@@ -533,7 +536,7 @@ impl Session {
                 let id = *id;
                 match m {
                     Message::Status(r) => {
-                        self.emit_status(r.clone());
+                        self.emit_status(r);
                         *reports += 1;
                         match (r.wco, setup.take()) {
                             (Some(wco), Some(mut s)) => {

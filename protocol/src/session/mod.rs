@@ -133,6 +133,7 @@ pub enum Level {
 
 /// What happened.
 #[derive(Debug, Clone, PartialEq)]
+#[allow(clippy::large_enum_variant)]
 pub enum Event {
     /// The handshake is done; `at_connect` says why the mill was found in alarm, if it was.
     Connected {
@@ -156,6 +157,7 @@ pub enum Event {
     Closed(String),
 }
 
+#[allow(clippy::large_enum_variant)]
 enum Phase {
     Busy(Busy),
     Idle,
