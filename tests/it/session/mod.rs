@@ -22,7 +22,7 @@ fn statuses(rig: &Rig) -> Vec<StatusReport> {
     rig.events
         .iter()
         .filter_map(|e| match e {
-            Event::Status(s) => Some(s.clone()),
+            Event::Status(s) => Some(*s),
             _ => None,
         })
         .collect()
