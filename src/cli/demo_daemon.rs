@@ -129,14 +129,14 @@ fn wait_idle(c: &mut Client) -> anyhow::Result<()> {
     let t0 = Instant::now();
     loop {
         let m = c.status()?.mill;
-        if m.connected && m.state == "Idle" {
+        if m.connected && m.state == Some(isomill_protocol::MachineState::Idle) {
             return Ok(());
         }
         if t0.elapsed() > CONNECT_TIMEOUT {
             bail!(
                 "the daemon's link did not find the mill Idle within {} s: {} ({})",
                 CONNECT_TIMEOUT.as_secs(),
-                m.state,
+                m.state_text(),
                 m.last_problem.as_deref().unwrap_or("no problem reported")
             );
         }

@@ -25,6 +25,8 @@ use tracing::Instrument as _;
 use super::abort::AbortSignal;
 use super::job::{JobSource, RenderSpec, Stage};
 use super::journal::JobRecord;
+use isomill_protocol::MachineState;
+
 use super::link::{MillCommand, MillSetup, MillStatus, StreamEvent};
 use super::position::{self, PositionRecord};
 use super::program::{check_options, code_lines};
@@ -425,7 +427,7 @@ async fn settled_position(d: &Daemon, mut mpos: Option<[f64; 3]>) -> Option<[f64
         if st.mpos.is_some() {
             mpos = st.mpos;
         }
-        let at_rest = st.state == "Idle" || st.state.starts_with("Alarm");
+        let at_rest = matches!(st.state, Some(MachineState::Idle | MachineState::Alarm));
         if at_rest && st.mpos.is_some() && previous == st.mpos {
             return mpos;
         }
@@ -492,7 +494,7 @@ async fn stream_events(
             let key = (
                 acked,
                 executed,
-                st.state.clone(),
+                st.state,
                 st.mpos.map(|p| p.map(f64::to_bits)),
             );
             if last.as_ref() != Some(&key) || d.operator_hold() {
@@ -506,7 +508,7 @@ async fn stream_events(
                         "no progress for {} ms (mill {}, line {} acknowledged, {} executed); \
                          feed hold sent",
                         watchdog.as_millis(),
-                        st.state,
+                        st.state_text(),
                         acked,
                         executed
                     ),
@@ -532,7 +534,9 @@ async fn stream_events(
             // The link ends an aborted stream as it ends a failed one; the job's switch says
             // which it was.
             StreamEvent::Failed { .. } if abort.is_set() => return Err(StopReason::Aborted),
-            StreamEvent::Failed { reason } => return Err(reason),
+            StreamEvent::Failed { line, reason } => {
+                return Err(StopReason::from_failure(line, reason))
+            }
         }
     }
 }
@@ -540,7 +544,7 @@ async fn stream_events(
 /// Whether the link can take a program: connected and its first status report in (until
 /// then the state is still `Disconnected`).
 fn link_up(st: &MillStatus) -> bool {
-    st.connected && st.state != "Disconnected"
+    st.connected && st.state.is_some()
 }
 
 fn millis(d: Duration) -> u64 {
@@ -561,7 +565,7 @@ async fn wait_for_link(d: &Daemon, abort: &mut AbortSignal) -> Result<(), StopRe
             }
             return Ok(());
         }
-        let why = st.last_problem.unwrap_or_else(|| st.state.clone());
+        let why = st.last_problem.clone().unwrap_or_else(|| st.state_text());
         let now = tokio::time::Instant::now();
         if now >= deadline {
             return Err(StopReason::refused(

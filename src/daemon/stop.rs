@@ -10,6 +10,7 @@
 
 use std::fmt;
 
+use isomill_protocol::session::Failure;
 use serde::{Deserialize, Deserializer, Serialize};
 
 use super::job::Stage;
@@ -93,6 +94,34 @@ impl StopReason {
         StopReason::Error {
             stage,
             message: message.to_string(),
+        }
+    }
+
+    /// Why a stream the mill link ran stopped short, with the program line concerned.
+    pub fn from_failure(line: Option<u64>, failure: Failure) -> StopReason {
+        match failure {
+            Failure::Rejected(e) => match line {
+                Some(line) => StopReason::MillError {
+                    line,
+                    error: e.to_string(),
+                },
+                None => StopReason::MillFault {
+                    line,
+                    detail: e.to_string(),
+                },
+            },
+            Failure::Alarm(a) => StopReason::Alarm {
+                alarm: a.to_string(),
+                line,
+            },
+            Failure::Reset { .. } | Failure::Drift(_) => StopReason::MillFault {
+                line,
+                detail: failure.to_string(),
+            },
+            Failure::Watch(t) => StopReason::refused(Check::Watch, t),
+            Failure::Aborted => StopReason::Aborted,
+            Failure::Program(t) => StopReason::refused(Check::Program, t),
+            Failure::NotStarted(t) => StopReason::refused(Check::Link, t),
         }
     }
 

@@ -216,7 +216,8 @@ impl MillLink for GatedMill {
         if cmd == MillCommand::Abort {
             if let Some(ev) = self.current.lock().unwrap().take() {
                 let _ = ev.try_send(StreamEvent::Failed {
-                    reason: isomill::daemon::stop::StopReason::Aborted,
+                    line: None,
+                    reason: isomill::daemon::link::Failure::Aborted,
                 });
             }
         }
@@ -263,7 +264,7 @@ fn gated_daemon(root: &Path) -> (ServedDaemon, Arc<Semaphore>) {
     let gate = Arc::new(Semaphore::new(0));
     let (status, _) = watch::channel(MillStatus {
         connected: true,
-        state: "Idle".into(),
+        state: Some(isomill_protocol::MachineState::Idle),
         mpos: Some([0.0; 3]),
         feed_override: Some(100),
         last_problem: None,

@@ -22,6 +22,7 @@ mod first_hour;
 mod phantom;
 mod render;
 mod render_cli;
+mod session;
 mod shade;
 mod soak;
 mod toolpath;
