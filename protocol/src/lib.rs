@@ -11,9 +11,13 @@
 //!   [`numfmt`]: GRBL's number printing.
 //! - [`realtime`]: the single-byte realtime commands.
 //! - [`program`] + [`streamer`]: a program stripped for sending, and a sans-IO
-//!   character-counting sender.
+//!   character-counting sender; [`session`]: one connection to a mill around it (handshake,
+//!   status polling and liveness, setup reads, hold, resume and abort).
 //! - [`codes`]: the error and alarm tables; [`options`]: the `$I` build options and the
 //!   lines each decides.
+//! - [`reader`]: a program read line by line into machine-coordinate motions;
+//!   [`mod@bounds`]: those motions against the machine travel and the stock, both an
+//!   [`Aabb`] ([`aabb`]).
 //! - [`motion`]: GRBL's planner arithmetic (junction speeds, replanning, look-ahead run
 //!   time), shared by the simulated mill and the host's run-time estimate.
 //!
@@ -26,7 +30,9 @@
 //! Where GRBL relies on C's float→integer conversions (`G300`, `T` and `L` values) the
 //! x86 PC build's wrap-around is reproduced.
 
+pub mod aabb;
 pub mod block;
+pub mod bounds;
 pub mod codes;
 pub mod framing;
 pub mod message;
@@ -37,12 +43,15 @@ pub mod numfmt;
 pub mod options;
 pub mod preparse;
 pub mod program;
+pub mod reader;
 pub mod realtime;
+pub mod session;
 pub mod status;
 pub mod streamer;
 pub mod system;
 pub mod validate;
 
+pub use aabb::{Aabb, AabbError};
 pub use block::{parse_block, parse_jog, parse_preparsed, Block, CoolantCommand, NonModal};
 pub use codes::{AlarmCode, Feedback, GrblError};
 pub use framing::MessageParser;
@@ -55,6 +64,10 @@ pub use options::{BuildOption, BuildOptions, Gate, Refusal, OPTIONS};
 pub use preparse::{preparse, LineAssembler, Preparsed, MAX_LINE_CHARS};
 pub use program::{LoadError, PreparedLine, Program, SendKind};
 pub use realtime::{classify_rx_byte, Realtime, RxByte};
+pub use session::{
+    Command, Failure, MillAlarm, MillError, MillSetup, Problem, Session, SessionConfig, SetupDone,
+    SetupOp, StreamEvent,
+};
 pub use status::{Accessories, MachineState, Pins, Position, StatusReport};
 pub use streamer::{AbortReport, Event, HaltReason, Phase, StreamMode, Streamer, StreamerConfig};
 pub use system::{parse_system_line, system_gate, RestoreKind, SystemCommand, SystemGate};

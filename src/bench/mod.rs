@@ -5,18 +5,21 @@
 //! are unit-tested; [`render::run`] strings them together around the renderer.
 
 pub mod chart;
+pub mod cl_surface;
 pub mod cpu;
 pub mod csv;
 pub mod fill;
 pub mod misses;
 pub mod plan;
 pub mod render;
+pub mod shading;
 pub mod stepping;
 pub mod stream;
 pub mod tables;
 pub mod targets;
 pub mod toolpath;
 pub mod truth;
+pub mod views;
 
 use std::path::PathBuf;
 

@@ -109,6 +109,7 @@ pub struct Plan {
     pub repeats: usize,
     pub misses: MissesPlan,
     pub speed: SpeedPlan,
+    pub views: super::views::ViewsPlan,
     /// Size of one chart panel, px.
     pub panel: (u32, u32),
 }
@@ -127,7 +128,7 @@ fn all_interpolants() -> Vec<Interpolant> {
         Interpolant::BSpline,
         Interpolant::CatmullRom,
         Interpolant::Mitchell,
-        Interpolant::Bc { b: 1.0, c: 0.0 },
+        Interpolant::BSplinePrefiltered,
     ]
 }
 
@@ -169,6 +170,7 @@ impl Plan {
                 interpolants: all_interpolants(),
                 search: SearchCase::exact(FINE_TOL_MM),
             },
+            views: super::views::ViewsPlan::full(),
             panel: (900, 640),
         }
     }
@@ -204,6 +206,7 @@ impl Plan {
                 interpolants: two,
                 search: SearchCase::exact(FINE_TOL_MM),
             },
+            views: super::views::ViewsPlan::quick(),
             panel: (520, 380),
         }
     }
@@ -266,7 +269,13 @@ mod tests {
         let names: Vec<String> = p.interpolants.iter().map(|i| i.to_string()).collect();
         assert_eq!(
             names,
-            ["trilinear", "bspline", "catmull-rom", "mitchell", "bc:1,0"]
+            [
+                "trilinear",
+                "bspline",
+                "catmull-rom",
+                "mitchell",
+                "bspline-prefiltered"
+            ]
         );
         let searches: Vec<(String, f64)> = p
             .searches

@@ -1,4 +1,4 @@
-//! The issue's targets, checked against what the bench measured, and the printed summary.
+//! The performance targets, checked against what the bench measured, and the printed summary.
 //! A failed target is reported, never turned into an error: the figures are the result.
 //!
 //! The speed target ("the exact search reaches 1 µm at least 20× faster than `fixed:0.05`",
@@ -20,10 +20,13 @@ use crate::render::{Interpolant, Search};
 use super::plan::{BLUR_MM, FINE_TOL_MM};
 use super::render::{BenchReport, RenderRun, SpeedRun};
 use super::stepping::{SearchTiming, SUBSET_STRIDE};
+use super::views::ViewRun;
 
 pub const SPEEDUP_TARGET: f64 = 20.0;
 pub const RAYS_PER_SECOND_TARGET: f64 = 2.0e6;
 pub const BSPLINE_RMS_RATIO_TARGET: f64 = 0.6;
+/// An oblique view's rays per second, at least this share of the axis view's.
+pub const OBLIQUE_SHARE_TARGET: f64 = 0.5;
 /// The throughput target's case: a 512×512 depth-map on 2 cores.
 const TARGET_IMAGE: [usize; 2] = [512, 512];
 const TARGET_THREADS: usize = 2;
@@ -245,11 +248,44 @@ pub fn cpu_note(s: &SpeedRun) -> String {
     }
 }
 
+/// Each oblique view's rate against the axis view's (the sweep's first), same run, same
+/// volume and pixel size: wall, and per CPU-second where the platform reports it.
+pub fn check_views(views: &[ViewRun]) -> Vec<Check> {
+    let target = format!(
+        "oblique views ≥ {OBLIQUE_SHARE_TARGET}× the axis view's rays/s (same volume and pixel size)"
+    );
+    let Some(axis) = views.first().filter(|v| v.angle_deg == 0.0) else {
+        return Vec::new();
+    };
+    views[1..]
+        .iter()
+        .map(|v| {
+            let wall = v.rays_per_second / axis.rays_per_second;
+            let cpu = v
+                .rays_per_cpu_second()
+                .zip(axis.rays_per_cpu_second())
+                .map(|(a, b)| a / b);
+            Check {
+                verdict: verdict(wall >= OBLIQUE_SHARE_TARGET),
+                target: target.clone(),
+                case: format!("{}° from -y", v.angle_deg),
+                detail: format!(
+                    "{wall:.2}× wall ({:.2} vs {:.2} M rays/s){}",
+                    v.rays_per_second / 1e6,
+                    axis.rays_per_second / 1e6,
+                    cpu.map_or(String::new(), |c| format!(", {c:.2}× per CPU-second"))
+                ),
+            }
+        })
+        .collect()
+}
+
 pub fn check_all(report: &BenchReport) -> Vec<Check> {
     let mut v = check_exact_speedup(&report.renders);
     v.extend(check_search_speedup(&report.searches));
     v.extend(check_throughput(&report.speed));
     v.extend(check_bspline_accuracy(&report.renders));
+    v.extend(check_views(&report.views));
     v
 }
 
@@ -271,7 +307,7 @@ pub fn summary(report: &BenchReport) -> String {
     );
     let _ = writeln!(
         s,
-        "\n{:<18} {:<11} {:<12} {:>9} {:>8} {:>9} {:>9} {:>9} {:>9} {:>6} {:>6} {:>6}",
+        "\n{:<18} {:<19} {:<12} {:>9} {:>8} {:>9} {:>9} {:>9} {:>9} {:>6} {:>6} {:>6}",
         "phantom",
         "interp",
         "search",
@@ -290,7 +326,7 @@ pub fn summary(report: &BenchReport) -> String {
         let mrays = r.stats.rays as f64 / r.stats.seconds / 1e6;
         let _ = writeln!(
             s,
-            "{:<18} {:<11} {:<12} {:>9.4} {:>8.3} {:>9.5} {:>+9.5} {:>9.5} {:>9.5} {:>6} {:>6} {:>6}",
+            "{:<18} {:<19} {:<12} {:>9.4} {:>8.3} {:>9.5} {:>+9.5} {:>9.5} {:>9.5} {:>6} {:>6} {:>6}",
             r.phantom,
             r.interpolant.to_string(),
             r.search.label(),
@@ -309,14 +345,14 @@ pub fn summary(report: &BenchReport) -> String {
         let _ = writeln!(
             s,
             "\nfixed steps against the exact search (same interpolant, tolerance 0.001 mm):\n\
-             {:<18} {:<11} {:<11} {:>9} {:>8} {:>8} {:>8}",
+             {:<18} {:<19} {:<11} {:>9} {:>8} {:>8} {:>8}",
             "phantom", "interp", "search", "hits", "missed", "later", "lost"
         );
         for m in &report.misses {
             let d = &m.diff;
             let _ = writeln!(
                 s,
-                "{:<18} {:<11} {:<11} {:>9} {:>8} {:>8} {:>7.3}%",
+                "{:<18} {:<19} {:<11} {:>9} {:>8} {:>8} {:>7.3}%",
                 m.phantom,
                 m.interpolant.to_string(),
                 format!("fixed:{}", m.step_mm),
@@ -332,7 +368,7 @@ pub fn summary(report: &BenchReport) -> String {
         for r in &report.speed {
             let _ = writeln!(
                 s,
-                "{:<11} {}x{} px, {}x{}x{} voxels, {} threads: {:.4} s, {:.2} M rays/s, {} hits ({})",
+                "{:<19} {}x{} px, {}x{}x{} voxels, {} threads: {:.4} s, {:.2} M rays/s, {} hits ({})",
                 r.interpolant.to_string(),
                 r.width,
                 r.height,
@@ -344,6 +380,26 @@ pub fn summary(report: &BenchReport) -> String {
                 r.rays_per_second / 1e6,
                 r.hits,
                 cpu_note(r)
+            );
+        }
+    }
+    if !report.views.is_empty() {
+        let _ = writeln!(
+            s,
+            "\nthroughput against view angle (whole render, median of repeats):"
+        );
+        for v in &report.views {
+            let _ = writeln!(
+                s,
+                "{:>5}° {}x{} px: {:.4} s, {:.2} M rays/s, {} M rays per CPU-second, {} hits",
+                v.angle_deg,
+                v.width,
+                v.height,
+                v.seconds,
+                v.rays_per_second / 1e6,
+                v.rays_per_cpu_second()
+                    .map_or("-".into(), |r| format!("{:.2}", r / 1e6)),
+                v.hits
             );
         }
     }
@@ -433,6 +489,7 @@ mod tests {
             misses: vec![],
             speed: vec![],
             searches: vec![],
+            views: vec![],
         };
         let text = summary(&report);
         assert!(text.contains("SKIP exact search"), "{text}");

@@ -7,52 +7,54 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context as _};
 
+use super::args;
+pub use super::args::RoughSpec;
+use super::progress::Progress;
 use crate::depthmap::DepthMap;
 use crate::fill::mould::{self, RegionSpec};
 use crate::toolpath::{
-    plan, Anchor, Direction, MachineEnvelope, Mask, Miss, PlacementMode, Program, RoughSettings,
-    Stepover, Stock, Tool, ToolChange, ToolShape, ToolpathSettings,
+    met_tolerance, plan, Anchor, Direction, MachineEnvelope, Mask, Miss, PlacementMode, Program,
+    RoughSettings, Stepover, Stock, Tool, ToolChange, ToolShape, ToolpathError, ToolpathSettings,
 };
-
-/// The contact slope (degrees) above which `--direction xy` adds a Y pass.
-pub const XY_CONTACT_DEG: f64 = 45.0;
 
 #[derive(Debug, clap::Args)]
 pub struct ToolpathArgs {
     /// The depth-map (OpenEXR written by `isomill render`).
     pub depth: PathBuf,
     /// Finishing tool: flat:D, ball:D or bull:D,R (mm).
-    #[arg(long, value_name = "SHAPE", value_parser = parse_shape)]
+    #[arg(long, value_name = "SHAPE", value_parser = args::tool_shape)]
     pub tool: ToolShape,
     /// Roughing first: SHAPE[,step=MM][,leave=MM][,stepover=MM] (defaults step 2, leave 0.3).
-    #[arg(long, value_name = "SPEC", value_parser = parse_rough)]
+    #[arg(long, value_name = "SPEC", value_parser = args::rough)]
     pub rough: Option<RoughSpec>,
     /// Scallop target, mm (sets the tolerance split; with --tolerance, the rest goes to
     /// simplification).
-    #[arg(long, value_name = "MM", value_parser = positive, allow_hyphen_values = true)]
+    #[arg(long, value_name = "MM", value_parser = args::positive, allow_hyphen_values = true)]
     pub scallop: Option<f64>,
     /// Fixed finishing stepover, mm (instead of one from the scallop).
-    #[arg(long, value_name = "MM", value_parser = positive, allow_hyphen_values = true)]
+    #[arg(long, value_name = "MM", value_parser = args::positive, allow_hyphen_values = true)]
     pub stepover: Option<f64>,
     /// Finishing raster direction: x, y, or xy (Y again where the slope exceeds 45°).
-    #[arg(long, value_name = "DIR", value_parser = parse_direction, default_value = "x")]
+    #[arg(long, value_name = "DIR", value_parser = args::raster_direction, default_value = "x")]
     pub direction: Direction,
-    /// Total form-error budget, mm (default 0.02, or derived from --scallop).
-    #[arg(long, value_name = "MM", value_parser = positive, allow_hyphen_values = true)]
+    /// Total form-error budget, mm (default 0.02, or the smallest the depth-map's pixel size
+    /// meets with the tool when that is larger; or derived from --scallop).
+    #[arg(long, value_name = "MM", value_parser = args::positive, allow_hyphen_values = true)]
     pub tolerance: Option<f64>,
     /// Stock box X0,Y0,Z0:X1,Y1,Z1 (default: the image's extent at X,Y ≥ 0, top at Z 0,
-    /// deep enough for the surface plus 3 mm).
-    #[arg(long, value_name = "BOX", value_parser = parse_stock, allow_hyphen_values = true)]
+    /// deep enough for the surface plus 3 mm; with --travel, that size at the travel's upper
+    /// X,Y corner, its top 5 mm below the top of the Z travel).
+    #[arg(long, value_name = "BOX", value_parser = args::stock, allow_hyphen_values = true)]
     pub stock: Option<Stock>,
     /// Where the image goes on the stock: centre, lower-left, lower-right, upper-left,
     /// upper-right.
-    #[arg(long, value_name = "ANCHOR", value_parser = parse_anchor, default_value = "centre")]
+    #[arg(long, value_name = "ANCHOR", value_parser = args::anchor, default_value = "centre")]
     pub anchor: Anchor,
     /// Height of the surface's highest point, mm (default: the stock top).
-    #[arg(long, value_name = "Z", value_parser = finite, allow_hyphen_values = true)]
+    #[arg(long, value_name = "Z", value_parser = args::finite, allow_hyphen_values = true)]
     pub top: Option<f64>,
     /// Missed pixels: floor (cut down to 1 mm above the stock bottom), floor:Z, or keep.
-    #[arg(long, value_name = "MODE", value_parser = parse_miss, default_value = "floor")]
+    #[arg(long, value_name = "MODE", value_parser = args::miss, default_value = "floor")]
     pub miss: Miss,
     /// Cutting mask: 8-bit grey or RGB PNG of the depth-map's size, non-zero = cut.
     #[arg(long, value_name = "PNG")]
@@ -66,22 +68,22 @@ pub struct ToolpathArgs {
     pub negative: bool,
     /// Flute length of the tools, mm (default 3 × diameter): no pass cuts deeper below the
     /// stock top.
-    #[arg(long, value_name = "MM", value_parser = positive, allow_hyphen_values = true)]
+    #[arg(long, value_name = "MM", value_parser = args::positive, allow_hyphen_values = true)]
     pub flute: Option<f64>,
     /// Cutting feed, mm/min.
-    #[arg(long, value_name = "MM/MIN", value_parser = positive, allow_hyphen_values = true)]
+    #[arg(long, value_name = "MM/MIN", value_parser = args::positive, allow_hyphen_values = true)]
     pub feed: Option<f64>,
     /// Plunge feed, mm/min.
-    #[arg(long, value_name = "MM/MIN", value_parser = positive, allow_hyphen_values = true)]
+    #[arg(long, value_name = "MM/MIN", value_parser = args::positive, allow_hyphen_values = true)]
     pub plunge: Option<f64>,
     /// Spindle speed.
-    #[arg(long, value_name = "N", value_parser = positive, allow_hyphen_values = true)]
+    #[arg(long, value_name = "N", value_parser = args::positive, allow_hyphen_values = true)]
     pub rpm: Option<f64>,
     /// With roughing by another tool: one program with an M0 pause, or two files.
-    #[arg(long, value_name = "MODE", value_parser = parse_tool_change, default_value = "pause")]
+    #[arg(long, value_name = "MODE", value_parser = args::tool_change, default_value = "pause")]
     pub tool_change: ToolChange,
     /// Machine travel ($130,$131,$132), mm: the program must stay within −travel … 0.
-    #[arg(long, value_name = "X,Y,Z", value_parser = parse_travel)]
+    #[arg(long, value_name = "X,Y,Z", value_parser = args::positive_xyz)]
     pub travel: Option<[f64; 3]>,
     /// Output G-code (`JOB.nc`; with separate tool changes `JOB.rough.nc`, `JOB.finish.nc`).
     #[arg(long, value_name = "JOB.nc")]
@@ -91,152 +93,10 @@ pub struct ToolpathArgs {
     pub json: bool,
 }
 
-/// A parsed `--rough` value.
-#[derive(Debug, Clone, PartialEq)]
-pub struct RoughSpec {
-    pub shape: ToolShape,
-    pub stepdown: f64,
-    pub allowance: f64,
-    pub stepover: Option<f64>,
-}
-
-fn positive(s: &str) -> Result<f64, String> {
-    match s.trim().parse::<f64>() {
-        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
-        _ => Err(format!("`{s}` is not a positive number")),
-    }
-}
-
-fn finite(s: &str) -> Result<f64, String> {
-    match s.trim().parse::<f64>() {
-        Ok(v) if v.is_finite() => Ok(v),
-        _ => Err(format!("`{s}` is not a finite number")),
-    }
-}
-
-fn parse_shape(s: &str) -> Result<ToolShape, String> {
-    s.parse()
-        .map_err(|e: crate::toolpath::ToolError| e.to_string())
-}
-
-fn parse_rough(s: &str) -> Result<RoughSpec, String> {
-    let mut shape = Vec::new();
-    let (mut stepdown, mut allowance, mut stepover) = (2.0, 0.3, None);
-    for part in s.split(',') {
-        match part.split_once('=') {
-            None => shape.push(part),
-            Some((k, v)) => {
-                let num = |v: &str| -> Result<f64, String> {
-                    match v.trim().parse::<f64>() {
-                        Ok(x) if x.is_finite() && x >= 0.0 => Ok(x),
-                        _ => Err(format!("`{k}={v}` is not a number ≥ 0")),
-                    }
-                };
-                match k.trim() {
-                    "step" => stepdown = num(v)?,
-                    "leave" => allowance = num(v)?,
-                    "stepover" => stepover = Some(num(v)?),
-                    other => {
-                        return Err(format!(
-                            "unknown key `{other}` (want step=, leave=, stepover=)"
-                        ))
-                    }
-                }
-            }
-        }
-    }
-    if stepdown <= 0.0 {
-        return Err("step= must be > 0".into());
-    }
-    if stepover == Some(0.0) {
-        return Err("stepover= must be > 0".into());
-    }
-    Ok(RoughSpec {
-        shape: parse_shape(&shape.join(","))?,
-        stepdown,
-        allowance,
-        stepover,
-    })
-}
-
-fn parse_direction(s: &str) -> Result<Direction, String> {
-    match s.trim().to_ascii_lowercase().as_str() {
-        "x" => Ok(Direction::X),
-        "y" => Ok(Direction::Y),
-        "xy" => Ok(Direction::Both {
-            contact_deg: XY_CONTACT_DEG,
-        }),
-        _ => Err(format!("`{s}`: want x, y or xy")),
-    }
-}
-
-fn parse_stock(s: &str) -> Result<Stock, String> {
-    s.parse()
-        .map_err(|e: crate::toolpath::ToolpathError| e.to_string())
-}
-
-fn parse_anchor(s: &str) -> Result<Anchor, String> {
-    match s.trim().to_ascii_lowercase().replace('_', "-").as_str() {
-        "centre" | "center" => Ok(Anchor::Centre),
-        "lower-left" => Ok(Anchor::LowerLeft),
-        "lower-right" => Ok(Anchor::LowerRight),
-        "upper-left" => Ok(Anchor::UpperLeft),
-        "upper-right" => Ok(Anchor::UpperRight),
-        _ => Err(format!(
-            "`{s}`: want centre, lower-left, lower-right, upper-left or upper-right"
-        )),
-    }
-}
-
-fn parse_miss(s: &str) -> Result<Miss, String> {
-    let t = s.trim().to_ascii_lowercase();
-    if t == "keep" {
-        return Ok(Miss::Keep);
-    }
-    if t == "floor" {
-        return Ok(Miss::Floor(None));
-    }
-    match t.strip_prefix("floor:") {
-        Some(z) => Ok(Miss::Floor(Some(finite(z)?))),
-        None => Err(format!("`{s}`: want floor, floor:Z or keep")),
-    }
-}
-
-fn parse_tool_change(s: &str) -> Result<ToolChange, String> {
-    match s.trim().to_ascii_lowercase().as_str() {
-        "pause" => Ok(ToolChange::Pause),
-        "separate" => Ok(ToolChange::Separate),
-        _ => Err(format!("`{s}`: want pause or separate")),
-    }
-}
-
-fn parse_travel(s: &str) -> Result<[f64; 3], String> {
-    let v: Vec<&str> = s.split(',').collect();
-    if v.len() != 3 {
-        return Err(format!("`{s}`: want X,Y,Z"));
-    }
-    let mut out = [0.0; 3];
-    for (o, x) in out.iter_mut().zip(v) {
-        *o = positive(x)?;
-    }
-    Ok(out)
-}
-
 /// The default stock: the image's XY extent from the origin, top at 0, the surface's depth
 /// range plus 3 mm deep.
 pub fn default_stock(dm: &DepthMap) -> anyhow::Result<Stock> {
-    let (lo, hi) =
-        dm.z.iter()
-            .filter(|z| z.is_finite())
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &z| {
-                (a.min(z as f64), b.max(z as f64))
-            });
-    if !lo.is_finite() {
-        bail!("depth-map has no hit: every ray missed, nothing to cut");
-    }
-    let ex = (dm.width.max(2) - 1) as f64 * dm.pixel_size;
-    let ey = (dm.height.max(2) - 1) as f64 * dm.pixel_size;
-    Ok(Stock::new([0.0, 0.0, -(hi - lo) - 3.0], [ex, ey, 0.0])?)
+    Ok(crate::toolpath::default_stock(dm)?)
 }
 
 /// The tolerance and simplification share that give scallop target `scallop`: with a given
@@ -264,14 +124,10 @@ pub fn split_for_scallop(scallop: f64, tolerance: Option<f64>) -> anyhow::Result
         }
         None => {
             let share = 0.25;
-            for d in 0..=6 {
-                let q = 10f64.powi(-d);
-                let t = (scallop + q) / (1.0 - share);
-                if decimals(t) == d {
-                    return Ok((t, share));
-                }
-            }
-            bail!("--scallop {scallop}: no consistent tolerance (too small?)")
+            Ok((
+                crate::toolpath::tolerance_for_scallop(scallop, share),
+                share,
+            ))
         }
     }
 }
@@ -327,11 +183,30 @@ pub fn read_mask(path: &Path, width: usize, height: usize) -> anyhow::Result<Mas
     })
 }
 
+/// The retract clearance above the stock that the planner's default safe Z keeps, mm.
+const CLEARANCE_MM: f64 = 5.0;
+
+/// The default stock inside a machine's travel (GRBL machine space, homed at the positive
+/// end of every axis): the size of [`default_stock`], at the travel's upper corner in X and
+/// Y, its top the retract clearance below the top of the Z travel.
+fn stock_in_travel(size: [f64; 3], env: &MachineEnvelope) -> anyhow::Result<Stock> {
+    let top = env.max[2] - CLEARANCE_MM;
+    Ok(Stock::new(
+        [env.max[0] - size[0], env.max[1] - size[1], top - size[2]],
+        [env.max[0], env.max[1], top],
+    )?)
+}
+
 /// Maps the flags onto settings for `dm`.
 pub fn settings(args: &ToolpathArgs, dm: &DepthMap) -> anyhow::Result<ToolpathSettings> {
-    let stock = match args.stock {
-        Some(s) => s,
-        None => default_stock(dm)?,
+    let envelope = args.travel.map(|t| MachineEnvelope::from_grbl(t, [0.0; 3]));
+    let stock = match (args.stock, &envelope) {
+        (Some(s), _) => s,
+        (None, None) => default_stock(dm)?,
+        (None, Some(env)) => {
+            let d = default_stock(dm)?;
+            stock_in_travel([0, 1, 2].map(|a| d.max[a] - d.min[a]), env)?
+        }
     };
     let mut tool = Tool::new(args.tool);
     if let Some(v) = args.feed {
@@ -381,11 +256,17 @@ pub fn settings(args: &ToolpathArgs, dm: &DepthMap) -> anyhow::Result<ToolpathSe
             stepover: r.stepover,
         });
     }
-    if let Some(t) = args.travel {
-        s.machine.envelope = MachineEnvelope::from_grbl(t, [0.0; 3]);
+    if let Some(env) = envelope {
+        s.machine.envelope = env;
     }
     if let Some(p) = &args.mask {
         s.mask = Some(read_mask(p, dm.width, dm.height)?);
+    }
+    s.scallop_required = true;
+    if args.tolerance.is_none() && args.scallop.is_none() {
+        // The default tolerance, or the smallest one this pixel size can meet.
+        let met = met_tolerance(dm, &s).map_err(|e| refusal(e, args, &s))?;
+        s.tolerance = s.tolerance.max(met);
     }
     Ok(s)
 }
@@ -411,20 +292,135 @@ pub fn milled_map(args: &ToolpathArgs) -> anyhow::Result<(DepthMap, Option<Mask>
         },
         mask,
     ))
+/// Refuses a depth-map with nothing to cut: no hit, or only entry caps (flat faces of the
+/// volume where the rays started inside material, not the surface).
+pub fn check_has_surface(dm: &DepthMap, path: &Path) -> anyhow::Result<()> {
+    if let Some(why) = super::render::empty_surface_warning(dm) {
+        bail!(
+            "{}: nothing to cut: {why}; render it again before planning",
+            path.display()
+        );
+    }
+    Ok(())
+}
+
+/// Leaves the entry caps uncut: they are where the scan was cut through material, not the
+/// surface, so they go outside the cutting mask (the stock top is kept there).
+pub fn mask_out_caps(s: &mut ToolpathSettings, dm: &DepthMap) {
+    if dm.caps() == 0 {
+        return;
+    }
+    let mask = s.mask.get_or_insert_with(|| Mask {
+        width: dm.width,
+        height: dm.height,
+        data: vec![true; dm.width * dm.height],
+    });
+    for (i, cut) in mask.data.iter_mut().enumerate() {
+        *cut &= !dm.is_cap(i);
+    }
+}
+
+/// A planner refusal with the flag that fixes it and a value that would pass.
+fn refusal(e: ToolpathError, args: &ToolpathArgs, s: &ToolpathSettings) -> anyhow::Error {
+    let r4 = |v: f64| (v * 1e4).ceil() / 1e4;
+    let fix = match &e {
+        ToolpathError::FluteTooShort { needed, .. } => {
+            format!("pass --flute {needed} (or longer)")
+        }
+        ToolpathError::ToolTooBig { diameter, .. } => format!(
+            "pass a --stock at least {diameter} mm wide in X and Y, or a smaller tool \
+             (--tool, --rough)"
+        ),
+        ToolpathError::ScallopNotMet {
+            predicted, needed, ..
+        } => match args.scallop {
+            Some(_) => format!(
+                "pass --scallop {} (or more), or a --tolerance of at least {}",
+                r4(*predicted),
+                r4(*needed)
+            ),
+            None => format!("pass --tolerance {} (or more)", r4(*needed)),
+        },
+        ToolpathError::StockOutsideTravel { size, .. } => {
+            let env = &s.machine.envelope;
+            let travel = format!(
+                "--travel {},{},{} (or more)",
+                size[0].ceil(),
+                size[1].ceil(),
+                (size[2] + CLEARANCE_MM).ceil()
+            );
+            match stock_in_travel(*size, env) {
+                Ok(st) if (0..3).all(|a| st.min[a] >= env.min[a]) => format!(
+                    "pass --stock {} (the same size inside the travel), or {travel}",
+                    stock_flag(&st)
+                ),
+                _ => format!("pass {travel}"),
+            }
+        }
+        ToolpathError::SurfaceOutsideStock { axis, lo, hi, .. } => {
+            let mut st = s.stock;
+            let a = "XYZ".find(*axis).unwrap_or(2);
+            // A millimetre under the surface's lowest point, or beyond its extent.
+            st.min[a] = st.min[a].min(if a == 2 { lo - 1.0 } else { *lo }.floor());
+            if a < 2 {
+                st.max[a] = st.max[a].max(hi.ceil());
+            }
+            format!("pass --stock {} (or a larger one)", stock_flag(&st))
+        }
+        ToolpathError::OutOfBounds { limit, .. } if *limit == "machine travel" => {
+            "pass a --travel that holds the program, or move the --stock".to_string()
+        }
+        ToolpathError::MaskSize { depthmap, .. } => {
+            format!("pass a --mask of {}×{} pixels", depthmap.0, depthmap.1)
+        }
+        _ => return anyhow::Error::new(e),
+    };
+    anyhow::anyhow!("{e}: {fix}")
+}
+
+/// `X0,Y0,Z0:X1,Y1,Z1` of a stock, as `--stock` takes it.
+fn stock_flag(st: &Stock) -> String {
+    let corner = |c: &[f64; 3]| {
+        c.map(|x| format!("{}", (x * 1e3).round() / 1e3 + 0.0))
+            .join(",")
+    };
+    format!("{}:{}", corner(&st.min), corner(&st.max))
 }
 
 /// Reads, plans and writes; returns the program (for callers that go on).
 pub fn plan_file(args: &ToolpathArgs) -> anyhow::Result<(Program, Vec<PathBuf>)> {
+    plan_file_with_progress(args, &Progress::new())
+}
+
+/// [`plan_file`], telling `progress` what is being done so the terminal is never silent.
+pub fn plan_file_with_progress(
+    args: &ToolpathArgs,
+    progress: &Progress,
+) -> anyhow::Result<(Program, Vec<PathBuf>)> {
+    args::check_output("--out", &args.out, &["nc"], "GRBL G-code (JOB.nc)")?;
+    progress.stage(format!("reading {}", args.depth.display()));
     let (dm, region) = milled_map(args)?;
+    check_has_surface(&dm, &args.depth)?;
     let mut s = settings(args, &dm)?;
     if region.is_some() {
         s.mask = region;
     }
-    let prog = plan(&dm, &s).with_context(|| format!("planning {}", args.depth.display()))?;
+    mask_out_caps(&mut s, &dm);
+    progress.stage(format!(
+        "planning {} ({}x{} px)",
+        args.depth.display(),
+        dm.width,
+        dm.height
+    ));
+    let prog = plan(&dm, &s)
+        .map_err(|e| refusal(e, args, &s))
+        .with_context(|| format!("planning {}", args.depth.display()))?;
+    progress.stage(format!("writing {}", args.out.display()));
     let base = args.out.with_extension("");
     let written = prog
         .write_files(&base)
         .with_context(|| format!("writing {}", args.out.display()))?;
+    progress.finish();
     Ok((prog, written))
 }
 
@@ -461,6 +457,16 @@ pub fn run(args: ToolpathArgs) -> anyhow::Result<()> {
         s.bounds.min[2],
         s.bounds.max[2]
     );
+    if args.tolerance.is_none() && args.scallop.is_none() {
+        let default = ToolpathSettings::new(s.stock, Tool::new(args.tool)).tolerance;
+        if s.budget.tolerance > default {
+            outln!(
+                "tolerance {:.4} mm instead of the default {default} mm: the lines of this \
+                 tool cannot be closer than a pixel (--tolerance, --scallop)",
+                s.budget.tolerance
+            );
+        }
+    }
     outln!(
         "predicted scallop {:.4} mm (target {:.4} mm{}), tolerance {:.4} mm",
         s.predicted_scallop,
@@ -473,7 +479,7 @@ pub fn run(args: ToolpathArgs) -> anyhow::Result<()> {
         s.budget.tolerance
     );
     let b = &s.budget;
-    if b.exact {
+    {
         outln!(
             "budget: scallop {:.4} + simplification {:.4} + CL {:.4} + rounding {:.4} mm; \
              {} exact CL samples, largest move lift {:.4} mm{}",
@@ -488,16 +494,6 @@ pub fn run(args: ToolpathArgs) -> anyhow::Result<()> {
             } else {
                 String::new()
             }
-        );
-    } else {
-        outln!(
-            "budget: scallop {:.4} + simplification {:.4} + rounding {:.4} mm; grid CL \
-             (refine {}), extra material up to {:.4} mm",
-            b.scallop_target,
-            b.simplify,
-            b.quantum,
-            b.refine,
-            b.cl_cell_excess_bound
         );
     }
     Ok(())

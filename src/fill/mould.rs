@@ -69,6 +69,7 @@ pub fn region_map(
         height: ch,
         z: Vec::with_capacity(cw * ch),
         normal: Vec::with_capacity(cw * ch),
+        cap: Vec::new(),
         origin: dm.origin
             + dm.right * (c0 as f64 * dm.pixel_size)
             + dm.down * (r0 as f64 * dm.pixel_size),
@@ -80,6 +81,9 @@ pub fn region_map(
             let i = r * w + c;
             out.z.push(dm.z[i]);
             out.normal.push(dm.normal[i]);
+            if !dm.cap.is_empty() {
+                out.cap.push(dm.is_cap(i));
+            }
             mask.push(set.data[i]);
         }
     }

@@ -9,46 +9,17 @@
 //! (not used by the planner), overrides.
 
 use isomill_protocol::motion::{trapezoid_time, Limits, Lookahead, PLANNER_BLOCKS};
+use isomill_protocol::Aabb;
 use serde::Serialize;
 
-/// Where the tool may go, in work coordinates (mm).
-///
-/// GRBL's convention with homing to the positive end: machine coordinates run from
-/// `−$13x` (travel) up to 0 at home, and work = machine − WCO (the G54 offset).
-/// [`MachineEnvelope::from_grbl`] builds the envelope that way.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct MachineEnvelope {
-    pub min: [f64; 3],
-    pub max: [f64; 3],
-}
-
-impl MachineEnvelope {
-    /// From `$130…$132` and the work offset (machine position of the work origin, as in
-    /// GRBL's `WCO:`), for a machine homed at the positive end of every axis.
-    pub fn from_grbl(max_travel: [f64; 3], wco: [f64; 3]) -> MachineEnvelope {
-        let mut e = MachineEnvelope {
-            min: [0.0; 3],
-            max: [0.0; 3],
-        };
-        for a in 0..3 {
-            e.min[a] = -max_travel[a] - wco[a];
-            e.max[a] = -wco[a];
-        }
-        e
-    }
-
-    /// No limit at all.
-    pub fn unlimited() -> MachineEnvelope {
-        MachineEnvelope {
-            min: [f64::NEG_INFINITY; 3],
-            max: [f64::INFINITY; 3],
-        }
-    }
-}
+/// Where the tool may go, in work coordinates (mm): GRBL's `−$13x … 0` less the work
+/// offset for a machine homed at the positive end ([`Aabb::from_grbl`]).
+pub type MachineEnvelope = Aabb;
 
 /// Machine limits for the run-time estimate and the bounds check.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Machine {
+    #[serde(serialize_with = "super::placement::serialize_box")]
     pub envelope: MachineEnvelope,
     /// `$110…$112`, mm/min (also the rapid rate).
     pub max_rate: [f64; 3],
@@ -238,7 +209,7 @@ mod tests {
     fn estimate_matches_the_simulated_mill() {
         let mixed = "G21G90G94\nG0X-10Y-10Z-2\nG1X-30F1200\nG1X-30Y-25Z-4\nG1X-10Y-10\n\
                      G4P0.25\nG1X-12Y-10.5F600\nG1X-10Y-10\nG0Z-1\nG0X-40Y-2\nG1Z-6F300\n";
-        // The old example's raster: rapids before every axis is set, spaces in lines.
+        // A raster with rapids before every axis is set and spaces in its lines.
         let mut spaced = String::from("G21 G90 G94\nG0 Z-1\nG0 X-40 Y-40\nG1 Z-2 F3000\n");
         for row in 0..3 {
             let y = -40.0 + row as f64 * 0.5;
@@ -273,12 +244,5 @@ mod tests {
                 "{name}: estimate {est:.5} s, simulator {sim:.5} s"
             );
         }
-    }
-
-    #[test]
-    fn grbl_envelope() {
-        let e = MachineEnvelope::from_grbl([200.0, 150.0, 80.0], [-150.0, -100.0, -60.0]);
-        assert_eq!(e.min, [-50.0, -50.0, -20.0]);
-        assert_eq!(e.max, [150.0, 100.0, 60.0]);
     }
 }

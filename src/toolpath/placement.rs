@@ -5,60 +5,41 @@
 
 use super::ToolpathError;
 use crate::depthmap::DepthMap;
+use isomill_protocol::Aabb;
 use serde::Serialize;
-use std::str::FromStr;
 
-/// The stock box in work coordinates, mm.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Stock {
-    pub min: [f64; 3],
-    pub max: [f64; 3],
+/// The stock box in work coordinates, mm. Parsed from `X0,Y0,Z0:X1,Y1,Z1`.
+pub type Stock = Aabb;
+
+/// Serialises a box as `{"min": [..], "max": [..]}` (the protocol crate has no serde).
+pub(crate) fn serialize_box<S: serde::Serializer>(b: &Aabb, s: S) -> Result<S::Ok, S::Error> {
+    use serde::ser::SerializeStruct;
+    let mut st = s.serialize_struct("Aabb", 2)?;
+    st.serialize_field("min", &b.min)?;
+    st.serialize_field("max", &b.max)?;
+    st.end()
 }
 
-impl Stock {
-    pub fn new(min: [f64; 3], max: [f64; 3]) -> Result<Stock, ToolpathError> {
-        for a in 0..3 {
-            if !(min[a].is_finite() && max[a].is_finite() && min[a] < max[a]) {
-                return Err(ToolpathError::Stock(format!(
-                    "axis {}: need finite min < max, got {} … {}",
-                    AXES[a], min[a], max[a]
-                )));
-            }
-        }
-        Ok(Stock { min, max })
-    }
-
-    pub fn top(&self) -> f64 {
-        self.max[2]
-    }
+/// A stock under `dm` as planned by default: the XY extent of its pixel centres from the
+/// origin, top at Z 0, `depth` mm deep.
+pub fn stock_under(dm: &DepthMap, depth: f64) -> Result<Stock, ToolpathError> {
+    let ex = (dm.width.max(2) - 1) as f64 * dm.pixel_size;
+    let ey = (dm.height.max(2) - 1) as f64 * dm.pixel_size;
+    Ok(Stock::new([0.0, 0.0, -depth], [ex, ey, 0.0])?)
 }
 
-pub(crate) const AXES: [char; 3] = ['X', 'Y', 'Z'];
-
-/// `X0,Y0,Z0:X1,Y1,Z1`.
-impl FromStr for Stock {
-    type Err = ToolpathError;
-
-    fn from_str(s: &str) -> Result<Stock, ToolpathError> {
-        let bad =
-            |why: &str| ToolpathError::Stock(format!("`{s}`: {why} (want X0,Y0,Z0:X1,Y1,Z1)"));
-        let (a, b) = s.split_once(':').ok_or_else(|| bad("no `:`"))?;
-        let triple = |t: &str| -> Result<[f64; 3], ToolpathError> {
-            let v: Vec<&str> = t.split(',').collect();
-            if v.len() != 3 {
-                return Err(bad("each corner needs 3 numbers"));
-            }
-            let mut out = [0.0; 3];
-            for (o, x) in out.iter_mut().zip(v) {
-                *o = x.trim().parse().map_err(|_| bad("not a number"))?;
-            }
-            Ok(out)
-        };
-        let (p, q) = (triple(a)?, triple(b)?);
-        let min = [p[0].min(q[0]), p[1].min(q[1]), p[2].min(q[2])];
-        let max = [p[0].max(q[0]), p[1].max(q[1]), p[2].max(q[2])];
-        Stock::new(min, max)
+/// The default stock: [`stock_under`] as deep as the surface's depth range plus 3 mm.
+pub fn default_stock(dm: &DepthMap) -> Result<Stock, ToolpathError> {
+    let (lo, hi) =
+        dm.z.iter()
+            .filter(|z| z.is_finite())
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &z| {
+                (a.min(z as f64), b.max(z as f64))
+            });
+    if !lo.is_finite() {
+        return Err(ToolpathError::AllMiss);
     }
+    stock_under(dm, hi - lo + 3.0)
 }
 
 /// Where the image's XY extent (pixel centres) goes on the stock.
@@ -358,35 +339,9 @@ pub fn height_grid(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use glam::DVec3;
 
     fn dm() -> DepthMap {
-        DepthMap {
-            width: 11,
-            height: 6,
-            z: (0..66).map(|i| 2.0 + (i % 11) as f32 * 0.1).collect(),
-            normal: vec![[0.0; 3]; 66],
-            pixel_size: 0.5,
-            origin: DVec3::ZERO,
-            right: DVec3::X,
-            down: DVec3::NEG_Y,
-            view: DVec3::NEG_Z,
-            iso: 0.0,
-            interpolant: String::new(),
-            tolerance: 0.0,
-        }
-    }
-
-    #[test]
-    fn stock_parsing() {
-        let s: Stock = "0,0,-10:50,40,0".parse().unwrap();
-        assert_eq!((s.min, s.max), ([0.0, 0.0, -10.0], [50.0, 40.0, 0.0]));
-        let s: Stock = "50, 40, 0 : 0, 0, -10".parse().unwrap();
-        assert_eq!(s.min, [0.0, 0.0, -10.0]);
-        for bad in ["0,0,0", "0,0:1,1,1", "0,0,0:1,x,1", "0,0,0:1,1,0"] {
-            let e = bad.parse::<Stock>().unwrap_err();
-            assert!(matches!(e, ToolpathError::Stock(_)), "{bad}: {e}");
-        }
+        DepthMap::looking_down(11, 6, 0.5, |c, _| 2.0 + c as f32 * 0.1)
     }
 
     #[test]

@@ -27,6 +27,10 @@ fn quick_render_bench_writes_every_file() {
     );
     let (_, rows) = data_rows(&dir.path().join("speed.csv"));
     assert_eq!(rows, plan.speed.interpolants.len());
+    let (header, rows) = data_rows(&dir.path().join("views.csv"));
+    assert!(header.starts_with("angle_deg,view,width,height,rays"));
+    assert_eq!(rows, plan.views.angles_deg.len());
+    assert!(dir.path().join("views.png").exists());
 
     let png = std::fs::read(dir.path().join("render.png")).unwrap();
     let info = png::Decoder::new(std::io::Cursor::new(png))
@@ -48,7 +52,7 @@ fn quick_render_bench_writes_every_file() {
         assert!(r.errors.rms_mm.is_finite() && r.errors.rms_mm <= r.errors.max_mm);
     }
     // Every target gets a verdict line.
-    for t in ["exact search", "M rays/s", "B-spline RMS"] {
+    for t in ["exact search", "M rays/s", "B-spline RMS", "oblique views"] {
         assert!(
             summary.lines().any(|l| l.contains(t)
                 && (l.starts_with("PASS") || l.starts_with("FAIL") || l.starts_with("SKIP"))),
@@ -56,5 +60,25 @@ fn quick_render_bench_writes_every_file() {
         );
     }
     assert!(dir.path().join("summary.txt").exists());
+    // The run says how long it took, on how many threads, and how busy the machine was.
+    assert!(summary.contains("whole bench: wall "), "{summary}");
+    assert!(summary.contains("load average"), "{summary}");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("render.json")).unwrap())
+            .unwrap();
+    let clock = &json["clock"];
+    assert!(clock["wall_seconds"].as_f64().unwrap() > 0.0);
+    assert!(clock["threads"].as_u64().unwrap() >= 1);
+    #[cfg(target_os = "linux")]
+    {
+        assert!(clock["cpu_seconds"].as_f64().unwrap() > 0.0);
+        assert_eq!(clock["load_average_start"].as_array().unwrap().len(), 3);
+    }
+    assert_eq!(
+        json["renders"].as_array().unwrap().len(),
+        report.renders.len()
+    );
+    assert!(json["renders"][0]["wall_seconds"].as_f64().unwrap() > 0.0);
+    assert!(json["busy"].is_boolean());
     assert!(!log.is_empty());
 }

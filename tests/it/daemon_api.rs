@@ -14,6 +14,7 @@ use isomill::daemon::journal::JobRecord;
 use isomill::daemon::link::{
     LinkError, MillCommand, MillLink, MillStatus, NoMill, Program, StreamEvent,
 };
+use isomill::daemon::stop::{Check, StopReason};
 use isomill::daemon::store::Store;
 use tokio::sync::{mpsc, watch};
 
@@ -42,7 +43,7 @@ impl FakeMill {
     fn new(script: Script) -> (Arc<FakeMill>, Arc<Mutex<Vec<MillCommand>>>) {
         let (status, _) = watch::channel(MillStatus {
             connected: true,
-            state: "Idle".into(),
+            state: Some(isomill_protocol::MachineState::Idle),
             mpos: Some([0.0; 3]),
             feed_override: Some(100),
             last_problem: None,
@@ -77,7 +78,7 @@ impl MillLink for FakeMill {
             if let Some(ev) = self.current.lock().unwrap().take() {
                 let _ = ev.try_send(StreamEvent::Failed {
                     line: None,
-                    reason: "aborted by the operator".into(),
+                    reason: isomill::daemon::link::Failure::Aborted,
                 });
             }
         }
@@ -102,7 +103,9 @@ impl MillLink for FakeMill {
                         let _ = events
                             .send(StreamEvent::Failed {
                                 line: Some(l),
-                                reason: "error:22 (undefined feed rate)".into(),
+                                reason: isomill::daemon::link::Failure::Rejected(
+                                    isomill_protocol::MillError::from_code(22),
+                                ),
                             })
                             .await;
                         return;
@@ -231,7 +234,11 @@ fn round_trip_without_a_mill() {
     let (stages, end) = follow(&mut sub, job.id);
     assert_eq!(stages.last(), Some(&Stage::Failed), "{stages:?}");
     assert!(stages.contains(&Stage::Checking));
-    assert!(end.reason.unwrap().contains("no mill connected"));
+    let reason = end.reason.unwrap();
+    assert!(
+        matches!(&reason, StopReason::Refused { check: Check::Link, message } if message.contains("no mill connected")),
+        "{reason:?}"
+    );
     let st = c.request(&Request::Status).unwrap();
     assert!(st["status"]["queue_stopped"]
         .as_str()
@@ -309,6 +316,11 @@ fn mill_error_fails_the_job_and_stops_the_queue() {
     let (_, end) = follow(&mut sub, a.id);
     assert_eq!(end.stage, Stage::Failed);
     assert_eq!(end.error_line, Some(3));
+    assert!(
+        matches!(&end.reason, Some(StopReason::MillError { line: 3, error }) if error.starts_with("error:22")),
+        "{:?}",
+        end.reason
+    );
     assert_eq!((end.acked_line, end.executed_line), (2, 1));
     // b waits for the operator.
     let jobs: Vec<JobRecord> =
@@ -340,7 +352,8 @@ fn mill_error_fails_the_job_and_stops_the_queue() {
 fn stopping_the_daemon_interrupts_the_running_job() {
     let dir = tempfile::tempdir().unwrap();
     let (mill, commands) = FakeMill::new(Script::Stall);
-    mill.status.send_modify(|s| s.state = "Run".into());
+    mill.status
+        .send_modify(|s| s.state = Some(isomill_protocol::MachineState::Run));
     let r = start(dir.path(), mill, false);
     let mut sub = subscribe(&r);
     let mut c = r.client();
@@ -471,7 +484,7 @@ fn operator_abort_ends_the_job_as_aborted() {
     assert_eq!(reply["aborting"], job.id);
     let (_, end) = follow(&mut sub, job.id);
     assert_eq!(end.stage, Stage::Aborted);
-    assert_eq!(end.reason.as_deref(), Some("aborted by the operator"));
+    assert_eq!(end.reason, Some(StopReason::Aborted));
     assert!(commands.lock().unwrap().contains(&MillCommand::Abort));
     // The next job waits: an aborted job stops the queue like a failed one.
     let st = c.request(&Request::Status).unwrap();
@@ -487,6 +500,68 @@ fn operator_abort_ends_the_job_as_aborted() {
     assert_eq!(
         jobs.iter().find(|j| j.id == next.id).unwrap().stage,
         Stage::Queued
+    );
+    r.stop();
+}
+
+/// The client reads every reply into the type the daemon wrote it from.
+#[test]
+fn replies_arrive_typed() {
+    use isomill::daemon::api::{Answer, Cleared, Queued};
+    let dir = tempfile::tempdir().unwrap();
+    let (mill, _) = FakeMill::new(Script::Stall);
+    let r = start(dir.path(), mill, false);
+    let mut c = r.client();
+    let mut sub = subscribe(&r);
+    let nc = write_nc(dir.path(), "a.nc", 5);
+    let submit = Request::Submit {
+        job_toml: None,
+        gcode: Some(nc.clone()),
+        base_dir: None,
+        name: Some("typed".into()),
+    };
+    let Answer::Queued(Queued { job, note: None }) = c.call(&submit).unwrap() else {
+        panic!("submit answers the job queued")
+    };
+    assert_eq!((job.name.as_str(), job.stage), ("typed", Stage::Queued));
+    let Answer::Queued(Queued { job: next, .. }) = c.call(&submit).unwrap() else {
+        panic!("submit answers the job queued")
+    };
+    // The first job streams (and stalls); the second waits behind it.
+    loop {
+        if let Some(Event::Job { job: j }) = sub.next_event().unwrap() {
+            if j.id == job.id && j.stage == Stage::Streaming {
+                break;
+            }
+        }
+    }
+    let st = c.status().unwrap();
+    assert_eq!(st.active.as_ref().map(|j| j.id), Some(job.id));
+    assert_eq!(st.queued, 1);
+    let list = c.jobs().unwrap();
+    assert_eq!(
+        list.jobs.iter().map(|j| j.id).collect::<Vec<_>>(),
+        [job.id, next.id]
+    );
+    assert!(list.unreadable.is_empty());
+    assert_eq!(
+        c.call(&Request::Abort).unwrap(),
+        Answer::Aborting(isomill::daemon::api::Aborting {
+            aborting: Some(job.id)
+        })
+    );
+    let (_, end) = follow(&mut sub, job.id);
+    assert_eq!(end.reason, Some(StopReason::Aborted));
+    assert_eq!(
+        c.call(&Request::Clear).unwrap(),
+        Answer::Cleared(Cleared {
+            aborted: vec![next.id]
+        })
+    );
+    assert_eq!(
+        c.jobs().unwrap().jobs[1].reason,
+        Some(StopReason::Cleared),
+        "a cleared job says so"
     );
     r.stop();
 }

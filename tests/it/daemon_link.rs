@@ -16,7 +16,6 @@ use isomill_sim::stock::StockBox;
 use isomill_sim::{Sim, SimConfig, SimHandle};
 
 use super::common::{follow, submit_gcode, ServedDaemon};
-use super::daemon_serial::PTY;
 
 fn sim_config(root: &Path, time_scale: f64) -> SimConfig {
     let mut cfg = SimConfig::new(root.join("mill"));
@@ -28,7 +27,7 @@ fn sim_config(root: &Path, time_scale: f64) -> SimConfig {
 }
 
 fn spawn_sim(cfg: SimConfig) -> SimHandle {
-    let _g = PTY.lock().unwrap();
+    let _g = super::common::pty_lock();
     Sim::spawn(cfg).unwrap().0
 }
 
@@ -109,7 +108,7 @@ fn a_link_that_never_comes_fails_the_job_with_the_reason() {
     let (stages, end) = follow(&mut sub, id);
     assert_eq!(end.stage, Stage::Failed, "{stages:?}");
     assert!(!stages.contains(&Stage::Streaming), "{stages:?}");
-    let reason = end.reason.unwrap();
+    let reason = end.reason.unwrap().to_string();
     assert!(reason.contains("did not come up within 300 ms"), "{reason}");
     assert!(reason.contains("mill"), "{reason}");
     let st = c.request(&Request::Status).unwrap();

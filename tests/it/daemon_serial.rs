@@ -18,9 +18,6 @@ use isomill::daemon::Daemon;
 use serialport::{SerialPort, TTYPort};
 use tokio::sync::watch;
 
-/// PTY creation is not safe from several threads at once.
-pub(crate) static PTY: Mutex<()> = Mutex::new(());
-
 struct FakeGrbl {
     stop: Arc<AtomicBool>,
     /// While set, `?` goes unanswered (a dead link, as far as the daemon can tell).
@@ -49,7 +46,7 @@ fn fake_grbl(error_at: Option<usize>) -> FakeGrbl {
 /// still answering `?`.
 fn fake_grbl_with(error_at: Option<usize>, first_ok_delay: Option<Duration>) -> FakeGrbl {
     let (mut master, slave) = {
-        let _g = PTY.lock().unwrap();
+        let _g = super::common::pty_lock();
         TTYPort::pair().unwrap()
     };
     let path = slave.name().unwrap();
@@ -186,7 +183,9 @@ fn run_job(root: &Path, grbl: &FakeGrbl, lines: usize) -> JobRecord {
             let (d, _) = Daemon::open(s, link).await.unwrap();
             let l = Listeners::bind(&d.settings.api).await.unwrap();
             // Wait for the link to come up (banner, $I, $$, first status).
-            while !(st.borrow().connected && st.borrow().state == "Idle") {
+            while !(st.borrow().connected
+                && st.borrow().state == Some(isomill_protocol::MachineState::Idle))
+            {
                 st.changed().await.unwrap();
             }
             ready_tx.send(()).unwrap();
@@ -213,7 +212,7 @@ fn run_job(root: &Path, grbl: &FakeGrbl, lines: usize) -> JobRecord {
 
 /// A resumed program's lead-in lines carry the resume point's number; status reports that
 /// arrive before the first `ok` must not report progress before that point (the journal
-/// refuses progress that goes back, which used to fail resumed jobs now and then).
+/// refuses progress that goes back, which would fail the resumed job).
 #[test]
 fn progress_of_a_resumed_program_starts_at_its_resume_point() {
     use isomill::daemon::link::{Program, StreamEvent};
@@ -234,7 +233,9 @@ fn progress_of_a_resumed_program_starts_at_its_resume_point() {
     let events = rt.block_on(async move {
         let link = SerialLink::spawn(s.serial.clone(), s.machine.clone(), s.timing.clone());
         let mut st = link.status();
-        while !(st.borrow().connected && st.borrow().state == "Idle") {
+        while !(st.borrow().connected
+            && st.borrow().state == Some(isomill_protocol::MachineState::Idle))
+        {
             st.changed().await.unwrap();
         }
         let (tx, mut rx) = tokio::sync::mpsc::channel(1024);
@@ -307,7 +308,7 @@ fn grbl_error_fails_the_job_at_its_line() {
     let end = run_job(dir.path(), &grbl, 60);
     assert_eq!(end.stage, Stage::Failed);
     assert_eq!(end.error_line, Some(7));
-    let reason = end.reason.unwrap();
+    let reason = end.reason.unwrap().to_string();
     assert!(reason.contains("error:22"), "{reason}");
     // Lines sent after the bad one were still accepted (GRBL goes on with its buffer) until
     // the hold and reset; character counting keeps at most 128 bytes in flight, so only a few.
@@ -345,7 +346,9 @@ fn dead_link_is_detected_and_reconnected() {
             async move {
                 loop {
                     let cur = st.borrow_and_update().clone();
-                    if cur.connected == want && (!want || cur.state == "Idle") {
+                    if cur.connected == want
+                        && (!want || cur.state == Some(isomill_protocol::MachineState::Idle))
+                    {
                         return cur;
                     }
                     st.changed().await.unwrap();
