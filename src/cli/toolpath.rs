@@ -24,7 +24,8 @@ pub struct ToolpathArgs {
     /// Finishing tool: flat:D, ball:D or bull:D,R (mm).
     #[arg(long, value_name = "SHAPE", value_parser = args::tool_shape)]
     pub tool: ToolShape,
-    /// Roughing first: SHAPE[,step=MM][,leave=MM][,stepover=MM] (defaults step 2, leave 0.3).
+    /// Roughing first: SHAPE,step=MM,leave=MM,stepover=MM, each after SHAPE optional (defaults
+    /// step 2, leave 0.3).
     #[arg(long, value_name = "SPEC", value_parser = args::rough)]
     pub rough: Option<RoughSpec>,
     /// Scallop target, mm (sets the tolerance split; with --tolerance, the rest goes to
@@ -292,6 +293,8 @@ pub fn milled_map(args: &ToolpathArgs) -> anyhow::Result<(DepthMap, Option<Mask>
         },
         mask,
     ))
+}
+
 /// Refuses a depth-map with nothing to cut: no hit, or only entry caps (flat faces of the
 /// volume where the rays started inside material, not the surface).
 pub fn check_has_surface(dm: &DepthMap, path: &Path) -> anyhow::Result<()> {

@@ -390,23 +390,13 @@ mod tests {
     use super::*;
 
     pub(crate) fn plane_map(w: usize, h: usize) -> DepthMap {
-        let z: Vec<f32> = (0..w * h)
-            .map(|i| (20.0 + 0.05 * (i % w) as f64 + 0.02 * (i / w) as f64) as f32)
-            .collect();
-        DepthMap {
-            width: w,
-            height: h,
-            z,
-            normal: vec![[0.0, 0.0, 1.0]; w * h],
-            pixel_size: 0.5,
-            origin: DVec3::ZERO,
-            right: DVec3::X,
-            down: DVec3::NEG_Y,
-            view: DVec3::NEG_Z,
-            iso: 0.0,
-            interpolant: "bspline".into(),
-            tolerance: 0.05,
-        }
+        let mut dm = DepthMap::looking_down(w, h, 0.5, |c, r| {
+            (20.0 + 0.05 * c as f64 + 0.02 * r as f64) as f32
+        });
+        dm.iso = 0.0;
+        dm.interpolant = "bspline".into();
+        dm.tolerance = 0.05;
+        dm
     }
 
     fn disc(dm: &DepthMap, cx: f64, cy: f64, r: f64) -> PixelSet {

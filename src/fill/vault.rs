@@ -60,6 +60,7 @@ impl VaultView {
             height: side,
             normal: vec![[0.0; 3]; z.len()],
             z,
+            cap: Vec::new(),
             pixel_size: self.pixel,
             origin,
             right,
