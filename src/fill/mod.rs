@@ -10,7 +10,7 @@
 //! - The **support ring** is every finite pixel outside the defect within `support_mm` of
 //!   it (Euclidean, pixel centre to pixel centre).
 //! - **`tps`** (default): the paper's own fit, the thin-plate spline of its reference
-//!   [Carr97] ([`tps`]), on the ring averaged over square blocks of `s × s` pixels with `s`
+//!   \[Carr97\] ([`tps`]), on the ring averaged over square blocks of `s × s` pixels with `s`
 //!   the smallest stride leaving at most `max_points` samples: a block mean has `1/s` of a
 //!   pixel's noise and the dense solve stays small. The spline's own regularisation λ is
 //!   given, or chosen by the discrepancy principle from the ring's noise ([`smoothing`]).

@@ -1,5 +1,5 @@
 //! The thin-plate spline: the radial basis function interpolant of Carr, Fright and Beatson,
-//! "Interpolation with radial basis functions for medical imaging" (the reference [Carr97] of
+//! "Interpolation with radial basis functions for medical imaging" (the reference \[Carr97\] of
 //! Carr, Gee, Prager and Dalton, "Quantitative visualisation of surfaces from volumetric
 //! data", for its prosthesis fit).
 //!

@@ -1,4 +1,4 @@
-//! One connection to a GRBL mill as a sans-IO state machine, around the [`Streamer`].
+//! One connection to a GRBL mill as a sans-IO state machine, around the [`Streamer`](crate::Streamer).
 //!
 //! A [`Session`] starts by resetting the board (`0x18`), waits for the banner and for the
 //! board to fall quiet (opening a port resets an Arduino too, so a second banner may

@@ -1,7 +1,7 @@
 //! The real mill: a GRBL board on a serial port (or a pseudo-terminal), driven through the
 //! protocol crate's [`Session`](isomill_protocol::Session).
 //!
-//! One task owns the port ([`task`]). It connects (with backoff) and shuttles bytes, timers
+//! One task owns the port (`task`). It connects (with backoff) and shuttles bytes, timers
 //! and requests between the port and one session per connection: the session resets the
 //! board, reads its setup, polls its status, streams programs and says when the link is dead
 //! (end of file or an I/O error end it too), and the task reconnects. A
