@@ -94,6 +94,47 @@ fn write_png(
     })
 }
 
+/// Reads a mask PNG of `width`×`height` pixels (8-bit grey or RGB, with or without alpha):
+/// a pixel is set where a colour channel is non-zero; alpha does not set a pixel. The error
+/// says what is wrong with the file, for the caller to put beside the file's name.
+pub fn read_mask_png(path: &Path, width: usize, height: usize) -> Result<Vec<bool>, String> {
+    let file = std::fs::File::open(path).map_err(|e| format!("cannot open: {e}"))?;
+    let mut reader = png::Decoder::new(std::io::BufReader::new(file))
+        .read_info()
+        .map_err(|e| format!("not a readable PNG: {e}"))?;
+    let size = reader
+        .output_buffer_size()
+        .ok_or_else(|| "image too large".to_string())?;
+    let mut buf = vec![0; size];
+    let info = reader
+        .next_frame(&mut buf)
+        .map_err(|e| format!("decoding: {e}"))?;
+    if info.bit_depth != png::BitDepth::Eight {
+        return Err(format!(
+            "{:?}-bit samples; want an 8-bit grey or RGB PNG",
+            info.bit_depth
+        ));
+    }
+    let channels = match info.color_type {
+        png::ColorType::Grayscale => 1,
+        png::ColorType::GrayscaleAlpha => 2,
+        png::ColorType::Rgb => 3,
+        png::ColorType::Rgba => 4,
+        png::ColorType::Indexed => return Err("palette PNG; want an 8-bit grey or RGB PNG".into()),
+    };
+    let (w, h) = (info.width as usize, info.height as usize);
+    if (w, h) != (width, height) {
+        return Err(format!(
+            "the mask is {w}×{h} pixels but the depth-map is {width}×{height}"
+        ));
+    }
+    let colour = if channels >= 3 { 3 } else { 1 };
+    Ok(buf[..info.buffer_size()]
+        .chunks(channels)
+        .map(|px| px[..colour].iter().any(|&v| v != 0))
+        .collect())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -111,7 +111,7 @@ pub struct BenchReport {
 }
 
 /// One render, with its wall time around the call and the process CPU time it took.
-fn render_one(
+pub(super) fn render_one(
     phantom: &Phantom,
     s: &RenderSettings,
     what: impl Fn() -> String,

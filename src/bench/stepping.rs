@@ -21,6 +21,7 @@ use crate::render::{Interpolant, Search};
 use crate::volume::phantom::Phantom;
 
 use super::plan::{settings, SearchCase, FINE_TOL_MM};
+use super::render::median;
 use super::BenchError;
 
 /// The fixed step of the target, mm.
@@ -80,16 +81,6 @@ fn timed(repeats: usize, inner: usize, mut f: impl FnMut() -> usize) -> ((f64, f
         });
     }
     ((median(cpu), median(wall)), out)
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
 }
 
 /// Times the searches on `phantom` with the bench's B-spline settings.

@@ -11,14 +11,13 @@ use std::path::Path;
 
 use glam::DVec3;
 
-use crate::render::{render, Interpolant, RenderSettings, Search};
+use crate::render::{Interpolant, RenderSettings, Search};
 use crate::volume::phantom::{build, PhantomKind, PhantomSpec};
 
 use super::chart::{self, Marker, Point, ScatterChart, Series};
-use super::cpu::process_cpu_seconds;
 use super::csv::{num, Table};
 use super::plan::{BLUR_MM, FINE_TOL_MM, NOISE_HU};
-use super::render::median;
+use super::render::{median, render_one};
 use super::BenchError;
 
 /// A head-CT-like case: the skull phantom at a clinical spacing, blurred and noisy.
@@ -115,15 +114,8 @@ pub fn sweep(plan: &ViewsPlan, log: &mut dyn Write) -> Result<Vec<ViewRun>, Benc
         let (mut secs, mut cpu) = (Vec::new(), Vec::new());
         let mut last = None;
         for _ in 0..plan.repeats.max(1) {
-            let c0 = process_cpu_seconds();
-            let (map, stats) =
-                render(&phantom.volume, &s, None).map_err(|source| BenchError::Render {
-                    what: format!("view at {angle}°"),
-                    source,
-                })?;
-            if let (Some(a), Some(b)) = (c0, process_cpu_seconds()) {
-                cpu.push(b - a);
-            }
+            let (map, stats, _, c) = render_one(&phantom, &s, || format!("view at {angle}°"))?;
+            cpu.extend(c);
             secs.push(stats.seconds);
             last = Some((map.width, map.height, stats));
         }

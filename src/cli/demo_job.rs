@@ -62,7 +62,7 @@ pub struct Cut {
 
 /// The job's settings: stock under the region (its XY extent, 3 mm below the lowest point).
 pub fn job_settings(dm: &DepthMap) -> anyhow::Result<ToolpathSettings> {
-    let stock = super::toolpath::default_stock(dm)?;
+    let stock = crate::toolpath::default_stock(dm)?;
     let stock = Stock::new(stock.min, stock.max)?;
     let mut tool = Tool::new(ToolShape::Ball { d: 3.0 });
     tool.flute_length = 25.0;

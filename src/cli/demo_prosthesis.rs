@@ -9,11 +9,10 @@ use std::path::Path;
 
 use anyhow::{bail, Context as _};
 
-use crate::cli::toolpath::default_stock;
 use crate::cutcheck::CutTarget;
 use crate::fill::{self, mould, picture, DefectSpec, FillSettings};
 use crate::render::{render, RenderSettings};
-use crate::toolpath::{plan, Tool, ToolShape, ToolpathSettings};
+use crate::toolpath::{default_stock, plan, Tool, ToolShape, ToolpathSettings};
 use crate::volume::phantom::{build, skull};
 
 /// The simulator's height-field cell, mm: the resolution of the gouge check.

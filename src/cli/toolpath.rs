@@ -94,12 +94,6 @@ pub struct ToolpathArgs {
     pub json: bool,
 }
 
-/// The default stock: the image's XY extent from the origin, top at 0, the surface's depth
-/// range plus 3 mm deep.
-pub fn default_stock(dm: &DepthMap) -> anyhow::Result<Stock> {
-    Ok(crate::toolpath::default_stock(dm)?)
-}
-
 /// The tolerance and simplification share that give scallop target `scallop`: with a given
 /// tolerance the share is what is left; otherwise the smallest tolerance with the default
 /// share whose quantum is consistent.
@@ -135,48 +129,8 @@ pub fn split_for_scallop(scallop: f64, tolerance: Option<f64>) -> anyhow::Result
 
 /// Reads a cutting mask PNG (8-bit grey, grey+alpha, RGB or RGBA; non-zero = cut).
 pub fn read_mask(path: &Path, width: usize, height: usize) -> anyhow::Result<Mask> {
-    let file = std::fs::File::open(path)
-        .with_context(|| format!("--mask {}: cannot open", path.display()))?;
-    let mut reader = png::Decoder::new(std::io::BufReader::new(file))
-        .read_info()
-        .with_context(|| format!("--mask {}: not a readable PNG", path.display()))?;
-    let size = reader
-        .output_buffer_size()
-        .with_context(|| format!("--mask {}: image too large", path.display()))?;
-    let mut buf = vec![0; size];
-    let info = reader
-        .next_frame(&mut buf)
-        .with_context(|| format!("--mask {}: decoding", path.display()))?;
-    if info.bit_depth != png::BitDepth::Eight {
-        bail!(
-            "--mask {}: {:?}-bit samples; want an 8-bit grey or RGB PNG",
-            path.display(),
-            info.bit_depth
-        );
-    }
-    let channels = match info.color_type {
-        png::ColorType::Grayscale => 1,
-        png::ColorType::GrayscaleAlpha => 2,
-        png::ColorType::Rgb => 3,
-        png::ColorType::Rgba => 4,
-        png::ColorType::Indexed => bail!(
-            "--mask {}: palette PNG; want an 8-bit grey or RGB PNG",
-            path.display()
-        ),
-    };
-    let (w, h) = (info.width as usize, info.height as usize);
-    if (w, h) != (width, height) {
-        bail!(
-            "--mask {}: the mask is {w}×{h} pixels but the depth-map is {width}×{height}",
-            path.display()
-        );
-    }
-    // Colour channels only: alpha does not make a pixel cut.
-    let colour = if channels >= 3 { 3 } else { 1 };
-    let data = buf[..info.buffer_size()]
-        .chunks(channels)
-        .map(|px| px[..colour].iter().any(|&v| v != 0))
-        .collect();
+    let data = crate::image::read_mask_png(path, width, height)
+        .map_err(|m| anyhow::anyhow!("--mask {}: {m}", path.display()))?;
     Ok(Mask {
         width,
         height,
@@ -188,7 +142,7 @@ pub fn read_mask(path: &Path, width: usize, height: usize) -> anyhow::Result<Mas
 const CLEARANCE_MM: f64 = 5.0;
 
 /// The default stock inside a machine's travel (GRBL machine space, homed at the positive
-/// end of every axis): the size of [`default_stock`], at the travel's upper corner in X and
+/// end of every axis): the size of [`crate::toolpath::default_stock`], at the travel's upper corner in X and
 /// Y, its top the retract clearance below the top of the Z travel.
 fn stock_in_travel(size: [f64; 3], env: &MachineEnvelope) -> anyhow::Result<Stock> {
     let top = env.max[2] - CLEARANCE_MM;
@@ -203,9 +157,9 @@ pub fn settings(args: &ToolpathArgs, dm: &DepthMap) -> anyhow::Result<ToolpathSe
     let envelope = args.travel.map(|t| MachineEnvelope::from_grbl(t, [0.0; 3]));
     let stock = match (args.stock, &envelope) {
         (Some(s), _) => s,
-        (None, None) => default_stock(dm)?,
+        (None, None) => crate::toolpath::default_stock(dm)?,
         (None, Some(env)) => {
-            let d = default_stock(dm)?;
+            let d = crate::toolpath::default_stock(dm)?;
             stock_in_travel([0, 1, 2].map(|a| d.max[a] - d.min[a]), env)?
         }
     };

@@ -5,7 +5,7 @@
 //! top-left pixel, which is what a user reads off the shaded PNG. A pixel belongs to a
 //! circle or polygon when its centre lies inside.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use super::FillError;
 
@@ -177,7 +177,12 @@ pub fn rasterise(
     pixel: f64,
 ) -> Result<PixelSet, FillError> {
     let data = match spec {
-        DefectSpec::Mask(path) => read_mask_png(path, width, height)?,
+        DefectSpec::Mask(path) => {
+            crate::image::read_mask_png(path, width, height).map_err(|message| FillError::Mask {
+                path: path.to_path_buf(),
+                message,
+            })?
+        }
         DefectSpec::Circle { centre, radius } => (0..width * height)
             .map(|i| {
                 let (x, y) = ((i % width) as f64 * pixel, (i / width) as f64 * pixel);
@@ -202,50 +207,6 @@ pub fn rasterise(
         });
     }
     Ok(set)
-}
-
-fn read_mask_png(path: &Path, width: usize, height: usize) -> Result<Vec<bool>, FillError> {
-    let bad = |message: String| FillError::Mask {
-        path: path.to_path_buf(),
-        message,
-    };
-    let file = std::fs::File::open(path).map_err(|e| bad(format!("cannot open: {e}")))?;
-    let mut reader = png::Decoder::new(std::io::BufReader::new(file))
-        .read_info()
-        .map_err(|e| bad(format!("not a readable PNG: {e}")))?;
-    let size = reader
-        .output_buffer_size()
-        .ok_or_else(|| bad("image too large".into()))?;
-    let mut buf = vec![0; size];
-    let info = reader
-        .next_frame(&mut buf)
-        .map_err(|e| bad(format!("decoding: {e}")))?;
-    if info.bit_depth != png::BitDepth::Eight {
-        return Err(bad(format!(
-            "{:?}-bit samples; want an 8-bit grey or RGB PNG",
-            info.bit_depth
-        )));
-    }
-    let channels = match info.color_type {
-        png::ColorType::Grayscale => 1,
-        png::ColorType::GrayscaleAlpha => 2,
-        png::ColorType::Rgb => 3,
-        png::ColorType::Rgba => 4,
-        png::ColorType::Indexed => {
-            return Err(bad("palette PNG; want an 8-bit grey or RGB PNG".into()))
-        }
-    };
-    let (w, h) = (info.width as usize, info.height as usize);
-    if (w, h) != (width, height) {
-        return Err(bad(format!(
-            "the mask is {w}×{h} pixels but the depth-map is {width}×{height}"
-        )));
-    }
-    let colour = if channels >= 3 { 3 } else { 1 };
-    Ok(buf[..info.buffer_size()]
-        .chunks(channels)
-        .map(|px| px[..colour].iter().any(|&v| v != 0))
-        .collect())
 }
 
 #[cfg(test)]

@@ -317,24 +317,26 @@ fn the_new_settings_are_range_checked_naming_the_field() {
     assert!(s.storage.max_voxels >= 1);
 }
 
-/// Stops the queue with a G-code job that fails (no mill), so later jobs wait.
-fn stop_queue(c: &mut Client, sub: &mut Client, root: &Path) {
+/// A daemon without a mill whose queue a failed G-code job has stopped, so later jobs wait;
+/// with a client and a subscribed one.
+fn stopped_queue(root: &Path) -> (ServedDaemon, Client, Client) {
+    let r = no_mill(root);
+    let mut c = r.client();
+    let mut sub = r.client();
+    sub.request(&Request::Subscribe).unwrap();
     let nc = root.join("in/stop.nc");
     std::fs::write(&nc, "G0 X-1\n").unwrap();
-    let id = crate::common::submit_gcode(c, nc);
-    let (_, end) = follow(sub, id);
+    let id = crate::common::submit_gcode(&mut c, nc);
+    let (_, end) = follow(&mut sub, id);
     assert_eq!(end.stage, Stage::Failed);
+    (r, c, sub)
 }
 
 #[test]
 fn swapping_a_queued_jobs_volume_for_a_link_out_changes_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path();
-    let r = no_mill(root);
-    let mut c = r.client();
-    let mut sub = r.client();
-    sub.request(&Request::Subscribe).unwrap();
-    stop_queue(&mut c, &mut sub, root);
+    let (r, mut c, mut sub) = stopped_queue(root);
 
     let inside = root.join("in");
     isomill::volume::io::save(&inside.join("sphere.nrrd"), &sphere_volume()).unwrap();
@@ -360,11 +362,7 @@ fn swapping_a_queued_jobs_volume_for_a_link_out_changes_nothing() {
 fn a_dicom_series_folder_is_a_render_job_input() {
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path();
-    let r = no_mill(root);
-    let mut c = r.client();
-    let mut sub = r.client();
-    sub.request(&Request::Subscribe).unwrap();
-    stop_queue(&mut c, &mut sub, root);
+    let (r, mut c, mut sub) = stopped_queue(root);
 
     let series = root.join("in/series");
     std::fs::create_dir_all(&series).unwrap();

@@ -65,18 +65,24 @@ fn wait_status(c: &mut Client, what: &str, pred: impl Fn(&serde_json::Value) -> 
     panic!("{what}: {last}");
 }
 
-#[test]
-fn a_job_waits_for_a_link_still_connecting() {
-    let dir = tempfile::tempdir().unwrap();
-    let root = dir.path();
-    // No mill yet: the link keeps trying to connect.
-    let d = start(root, "");
+/// Submits [`PROGRAM`] as `in/job.nc`: a client, a subscribed client, and the job's id.
+fn submit_program(d: &ServedDaemon, root: &Path) -> (Client, Client, u64) {
     let mut c = d.client();
     let mut sub = d.client();
     sub.request(&Request::Subscribe).unwrap();
     let nc = root.join("in/job.nc");
     std::fs::write(&nc, PROGRAM).unwrap();
     let id = submit_gcode(&mut c, nc);
+    (c, sub, id)
+}
+
+#[test]
+fn a_job_waits_for_a_link_still_connecting() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path();
+    // No mill yet: the link keeps trying to connect.
+    let d = start(root, "");
+    let (mut c, mut sub, id) = submit_program(&d, root);
     wait_status(&mut c, "the job was checked", |st| {
         st["active"]["stage"] == "checking" && st["mill"]["connected"] == false
     });
@@ -99,12 +105,7 @@ fn a_link_that_never_comes_fails_the_job_with_the_reason() {
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path();
     let d = start(root, "link_wait_ms = 300");
-    let mut c = d.client();
-    let mut sub = d.client();
-    sub.request(&Request::Subscribe).unwrap();
-    let nc = root.join("in/job.nc");
-    std::fs::write(&nc, PROGRAM).unwrap();
-    let id = submit_gcode(&mut c, nc);
+    let (mut c, mut sub, id) = submit_program(&d, root);
     let (stages, end) = follow(&mut sub, id);
     assert_eq!(end.stage, Stage::Failed, "{stages:?}");
     assert!(!stages.contains(&Stage::Streaming), "{stages:?}");

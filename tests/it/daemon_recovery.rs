@@ -20,6 +20,15 @@ fn streaming_and_queued(data: &Path, nc: &Path) -> (Store, u64, u64) {
     (store, a, b)
 }
 
+/// Job `job` failed by the runner's watchdog.
+fn stop_by_watchdog(store: &mut Store, job: u64) {
+    let reason = StopReason::Watchdog {
+        ms: 10,
+        detail: "no report".into(),
+    };
+    store.stop(job, reason).unwrap();
+}
+
 #[test]
 fn a_crash_right_after_the_failure_record_keeps_the_queue_stopped() {
     for stage in [Stage::Failed, Stage::Interrupted] {
@@ -69,15 +78,7 @@ fn a_failure_stops_the_queue_even_when_queue_json_is_lost() {
     let nc = gcode(dir.path(), 100);
     let data = dir.path().join("data");
     let (mut store, a, _) = streaming_and_queued(&data, &nc);
-    store
-        .stop(
-            a,
-            StopReason::Watchdog {
-                ms: 10,
-                detail: "no report".into(),
-            },
-        )
-        .unwrap();
+    stop_by_watchdog(&mut store, a);
     drop(store);
     std::fs::remove_file(data.join("queue.json")).unwrap();
     let (store, _) = Store::open(&data).unwrap();
@@ -91,15 +92,7 @@ fn clearing_the_queue_counts_as_the_operator_looking() {
     let nc = gcode(dir.path(), 100);
     let data = dir.path().join("data");
     let (mut store, a, _) = streaming_and_queued(&data, &nc);
-    store
-        .stop(
-            a,
-            StopReason::Watchdog {
-                ms: 10,
-                detail: "no report".into(),
-            },
-        )
-        .unwrap();
+    stop_by_watchdog(&mut store, a);
     store.clear().unwrap();
     let c = submit(&mut store, &nc);
     drop(store);

@@ -9,8 +9,10 @@ use isomill::daemon::job::Stage;
 use isomill::daemon::stop::StopReason;
 use serde_json::Value;
 
+use isomill_sim::stock::HeightField;
+
 use super::daemon_sim::{
-    follow, max_diff, program, reference_cut, sim_config, spawn_sim_with, start, CELL,
+    follow, max_diff, program, reference_cut, sim_config, spawn_sim_with, start, Running, CELL,
 };
 
 /// A sim with homing enabled (`$22=1`): it powers up in Alarm until homed.
@@ -48,6 +50,28 @@ fn refusal(r: Result<Value, ClientError>) -> String {
         Err(ClientError::Refused(why)) => why,
         other => panic!("not refused: {other:?}"),
     }
+}
+
+/// Resumes interrupted job `id` with the operator's confirmation, runs it to the end and
+/// checks the cut is that of an uninterrupted run; returns the resume's answer.
+fn resume_to_the_full_cut(
+    d: &Running,
+    c: &mut Client,
+    id: u64,
+    sim: &isomill_sim::SimHandle,
+    reference: &HeightField,
+) -> Value {
+    let mut sub = d.client();
+    sub.request(&Request::Subscribe).unwrap();
+    let r = resume(c, id, true).unwrap();
+    let resumed = r["job"]["id"].as_u64().expect("resumed");
+    c.request(&Request::ResumeQueue).unwrap();
+    let again = follow(&mut sub, resumed);
+    assert_eq!(again.stage, Stage::Done, "{:?}", again.reason);
+    let cut = sim.stock().unwrap();
+    let diff = max_diff(&cut, reference);
+    assert!(diff <= CELL, "resumed cut differs by {diff} mm");
+    r
 }
 
 fn home(c: &mut Client) -> Value {
@@ -103,16 +127,7 @@ fn a_mill_that_restarted_mid_job_is_homed_and_confirmed_before_the_resume() {
     let st = c.request(&Request::Status).unwrap();
     assert_eq!(st["status"]["position"]["set_by"], "homed ($H)", "{st}");
 
-    let mut sub = d.client();
-    sub.request(&Request::Subscribe).unwrap();
-    let r = resume(&mut c, end.id, true).unwrap();
-    let id = r["job"]["id"].as_u64().expect("resumed");
-    c.request(&Request::ResumeQueue).unwrap();
-    let again = follow(&mut sub, id);
-    assert_eq!(again.stage, Stage::Done, "{:?}", again.reason);
-    let cut = sim.stock().unwrap();
-    let diff = max_diff(&cut, &reference);
-    assert!(diff <= CELL, "resumed cut differs by {diff} mm");
+    resume_to_the_full_cut(&d, &mut c, end.id, &sim, &reference);
 }
 
 /// A lost link (the port closed, back 300 ms later): the daemon reset the board on
@@ -140,17 +155,8 @@ fn disconnect_interrupts_and_resume_after_homing_cuts_like_an_uninterrupted_run(
     let why = refusal(resume(&mut c, end.id, true));
     assert!(why.contains("link to the mill was (re)opened"), "{why}");
     home(&mut c);
-    let mut sub = d.client();
-    sub.request(&Request::Subscribe).unwrap();
-    let r = resume(&mut c, end.id, true).unwrap();
-    let id = r["job"]["id"].as_u64().expect("resumed");
+    let r = resume_to_the_full_cut(&d, &mut c, end.id, &sim, &reference);
     assert_eq!(r["job"]["from_line"].as_u64(), Some(end.executed_line));
-    c.request(&Request::ResumeQueue).unwrap();
-    let again = follow(&mut sub, id);
-    assert_eq!(again.stage, Stage::Done, "{:?}", again.reason);
-    let cut = sim.stock().unwrap();
-    let diff = max_diff(&cut, &reference);
-    assert!(diff <= CELL, "resumed cut differs by {diff} mm");
 }
 
 /// `zero` sets G54 at the tool and reports the offsets before and after; `home` on a mill

@@ -166,7 +166,7 @@ fn entry_caps_are_flagged_and_left_uncut() {
     assert!((0..dm.z.len()).all(|i| !dm.is_cap(i) || dm.z[i].is_finite()));
 
     let mut s_ = isomill::toolpath::ToolpathSettings::new(
-        isomill::cli::toolpath::default_stock(&dm).unwrap(),
+        isomill::toolpath::default_stock(&dm).unwrap(),
         isomill::toolpath::Tool::new(isomill::toolpath::ToolShape::Ball { d: 3.0 }),
     );
     isomill::cli::toolpath::mask_out_caps(&mut s_, &dm);
